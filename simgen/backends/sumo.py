@@ -1,0 +1,274 @@
+"""The SUMO backend: one libsumo simulation in this process, stepped at the frame rate.
+
+Traffic is a trip file drawn from the chunk's generator (Poisson departures, random
+origin and destination edges that allow the agent's class); SUMO routes each trip when it
+departs. The ego vehicle gets a new random destination whenever it nears the end of its
+route, so it drives for as long as the chunk lasts. Positions are converted from SUMO's
+front-bumper (or a person's nose) to the centre of the footprint.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from simgen.backends.base import AgentInfo, FrameState
+from simgen.backends.sumo_map import _read_net, sumo_home
+from simgen.config import TrafficConfig
+from simgen.errors import SimgenError
+
+EGO = "ego"
+
+# vType id -> (agent type, SUMO vClass, length, width, height, max speed m/s)
+VTYPES = {
+    "car": ("vehicle", "passenger", 4.6, 1.8, 1.5, 16.0),
+    "truck": ("truck", "truck", 8.0, 2.4, 3.4, 13.0),
+    "bus": ("bus", "bus", 12.0, 2.5, 3.2, 12.0),
+    "bicycle": ("bicycle", "bicycle", 1.7, 0.6, 1.7, 5.5),
+}
+PED = ("pedestrian", 0.3, 0.5, 1.72)  # type, length, width, height (m)
+EGO_OFFSET = 2.3  # m, half the ego's length: front bumper -> footprint centre
+
+_active: str | None = None  # the label of the simulation running in this process
+
+
+def _vtypes_xml() -> str:
+    rows = []
+    for vid, (_, vclass, length, width, height, vmax) in VTYPES.items():
+        rows.append(
+            f'<vType id="{vid}" vClass="{vclass}" length="{length}" width="{width}" '
+            f'height="{height}" maxSpeed="{vmax}" speedDev="0.1"/>'
+        )
+    rows.append(
+        f'<vType id="ped" vClass="pedestrian" length="{PED[1]}" width="{PED[2]}" height="{PED[3]}"/>'
+    )
+    rows.append('<vType id="egotype" vClass="passenger" length="4.6" width="1.8" height="1.5" maxSpeed="13.9"/>')
+    return "\n".join(rows)
+
+
+def _class_edges(net_file: Path) -> dict[str, list[str]]:
+    """Normal edges usable by each class, sorted by id (for reproducible draws)."""
+    net = _read_net(str(net_file))
+    out: dict[str, list[str]] = {c: [] for c in ("passenger", "truck", "bus", "bicycle", "pedestrian")}
+    for edge in sorted(net.getEdges(withInternal=False), key=lambda e: e.getID()):
+        if edge.getFunction() != "":
+            continue
+        for cls in out:
+            if any(lane.allows(cls) for lane in edge.getLanes()):
+                out[cls].append(edge.getID())
+    return out
+
+
+def write_trips(path: Path, net_file: Path, traffic: TrafficConfig, duration: float, rng: np.random.Generator) -> None:
+    """Poisson vehicle and person departures over ``duration`` seconds into a route file."""
+    edges = _class_edges(net_file)
+    rows = ['<routes>', _vtypes_xml()]
+    shares = {"truck": traffic.truck_share, "bus": traffic.bus_share, "bicycle": traffic.bicycle_share}
+    shares["car"] = 1.0 - sum(shares.values())
+    kinds = list(shares)
+    probs = np.array([shares[k] for k in kinds])
+    events = []
+    for who, rate in (("veh", traffic.vehicle_rate), ("ped", traffic.pedestrian_rate)):
+        if rate <= 0:
+            continue
+        n = rng.poisson(rate * duration)
+        for t in np.sort(rng.uniform(0.0, duration, n)):
+            events.append((float(t), who))
+    events.sort()
+    for k, (t, who) in enumerate(events):
+        if who == "veh":
+            kind = kinds[int(rng.choice(len(kinds), p=probs))]
+            pool = edges[VTYPES[kind][1]]
+            if len(pool) < 2:
+                continue
+            a, b = rng.choice(len(pool), 2, replace=False)
+            rows.append(
+                f'<trip id="{kind}{k}" type="{kind}" depart="{t:.2f}" from="{pool[a]}" to="{pool[b]}" '
+                'departLane="best" departSpeed="max"/>'
+            )
+        else:
+            pool = edges["pedestrian"]
+            if len(pool) < 2:
+                continue
+            a, b = rng.choice(len(pool), 2, replace=False)
+            rows.append(
+                f'<person id="ped{k}" type="ped" depart="{t:.2f}"><walk from="{pool[a]}" to="{pool[b]}"/></person>'
+            )
+    rows.append("</routes>")
+    Path(path).write_text("\n".join(rows) + "\n")
+
+
+class SumoBackend:
+    """A libsumo simulation of one map, with optional ego vehicle.
+
+    Args:
+        net_file: the SUMO network.
+        traffic: densities and warm-up.
+        dt: step length in seconds (one frame).
+        duration: seconds of traffic to draw (warm-up included).
+        seed: SUMO's seed and the trip generator's.
+        ego: add an ego vehicle that drives for the whole run.
+    """
+
+    def __init__(self, net_file: Path, traffic: TrafficConfig, dt: float, duration: float, seed: int, ego: bool = True):
+        self.net_file = Path(net_file)
+        self.traffic = traffic
+        self.dt = dt
+        self.duration = duration
+        self.seed = int(seed)
+        self.with_ego = ego
+        self.rng = np.random.default_rng([self.seed, 0x5E0])
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.agents: list[AgentInfo] = []
+        self._codes: dict[str, int] = {}
+        self._ego_edges: list[str] = _class_edges(self.net_file)["passenger"]
+        self._ego_route_len = 0
+        self._ego_count = 0
+        self.libsumo = None
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def start(self) -> None:
+        global _active
+        if _active is not None:
+            raise SimgenError(
+                f"a libsumo simulation ({_active}) is already running in this process; close it "
+                "first, or run simulations in separate processes (--workers)"
+            )
+        sumo_home()
+        import libsumo
+
+        self._tmp = tempfile.TemporaryDirectory(prefix="simgen-sumo-")
+        trips = Path(self._tmp.name) / "trips.rou.xml"
+        write_trips(trips, self.net_file, self.traffic, self.duration, self.rng)
+        args = [
+            "sumo", "-n", str(self.net_file), "-r", str(trips),
+            "--step-length", f"{self.dt}", "--seed", str(self.seed % (2**31)),
+            "--no-step-log", "true", "--no-warnings", "true", "--ignore-route-errors", "true",
+            "--time-to-teleport", "90", "--pedestrian.striping.jamtime", "60",
+            "--collision.action", "warn", "--collision.check-junctions", "false",
+            "--log", str(Path(self._tmp.name) / "sumo.log"),
+        ]
+        try:
+            libsumo.start(args)
+        except Exception as exc:  # libsumo raises its own exception types
+            self._tmp.cleanup()
+            raise SimgenError(f"SUMO did not start ({exc}); check the network file {self.net_file}") from None
+        _active = f"seed {self.seed}"
+        self.libsumo = libsumo
+        if self.with_ego:
+            self._add_ego()
+
+    def close(self) -> None:
+        global _active
+        if self.libsumo is not None:
+            try:
+                self.libsumo.close()
+            finally:
+                _active = None
+                self.libsumo = None
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def __enter__(self) -> SumoBackend:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- ego -------------------------------------------------------------------------
+    def _add_ego(self) -> None:
+        ls = self.libsumo
+        start = self._ego_edges[int(self.rng.integers(len(self._ego_edges)))]
+        rid = f"egoroute{self._ego_count}"
+        self._ego_count += 1
+        ls.route.add(rid, [start])
+        ls.vehicle.add(EGO, rid, typeID="egotype", departLane="best", departSpeed="max")
+        self._new_ego_target()
+
+    def _new_ego_target(self) -> None:
+        ls = self.libsumo
+        for _ in range(20):
+            target = self._ego_edges[int(self.rng.integers(len(self._ego_edges)))]
+            try:
+                ls.vehicle.changeTarget(EGO, target)
+            except ls.TraCIException:
+                continue
+            route = ls.vehicle.getRoute(EGO)
+            if len(route) >= 3:
+                break
+        self._ego_route_len = len(ls.vehicle.getRoute(EGO))
+
+    def _keep_ego_driving(self, vids: tuple[str, ...]) -> None:
+        ls = self.libsumo
+        if EGO not in vids:
+            if EGO not in ls.simulation.getPendingVehicles():
+                self._add_ego()
+            return
+        if ls.vehicle.getRouteIndex(EGO) >= self._ego_route_len - 2:
+            self._new_ego_target()
+
+    # -- stepping ----------------------------------------------------------------------
+    def step(self) -> None:
+        self.libsumo.simulationStep()
+
+    def warm_up(self, seconds: float) -> None:
+        for _ in range(int(round(seconds / self.dt))):
+            self.libsumo.simulationStep()
+            if self.with_ego:
+                self._keep_ego_driving(self.libsumo.vehicle.getIDList())
+
+    def _info(self, aid: str) -> int:
+        code = len(self.agents)
+        kind = aid.rstrip("0123456789")
+        if kind == "ped":
+            typ, length, width, height = PED
+        else:
+            typ, _, length, width, height, _ = VTYPES.get(kind, VTYPES["car"])
+        self.agents.append(AgentInfo(aid, typ, length, width, height, offset=length / 2))
+        self._codes[aid] = code
+        return code
+
+    def read_state(self) -> FrameState:
+        ls = self.libsumo
+        V, Pn = ls.vehicle, ls.person
+        vids = V.getIDList()
+        pids = Pn.getIDList()
+        ego = None
+        if self.with_ego:
+            self._keep_ego_driving(vids)
+            if EGO in vids:
+                k = vids.index(EGO)
+                vids = vids[:k] + vids[k + 1 :]
+                ex, ey = V.getPosition(EGO)
+                eh = np.radians(90.0 - V.getAngle(EGO))
+                ego = (ex - EGO_OFFSET * np.cos(eh), ey - EGO_OFFSET * np.sin(eh), 0.0, float(eh))
+        getpos, getang = V.getPosition, V.getAngle
+        xy = [getpos(a) for a in vids]
+        ang = [getang(a) for a in vids]
+        getpos, getang = Pn.getPosition, Pn.getAngle
+        xy += [getpos(a) for a in pids]
+        ang += [getang(a) for a in pids]
+        codes_map = self._codes
+        ids = vids + pids
+        codes = [codes_map.get(a) for a in ids]
+        if None in codes:
+            codes = [c if c is not None else self._info(a) for a, c in zip(ids, codes, strict=True)]
+        n = len(ids)
+        return FrameState(
+            ls.simulation.getTime(),
+            np.asarray(codes, dtype=np.int64),
+            np.asarray(xy, dtype=np.float64).reshape(n, 2),
+            np.radians(90.0 - np.asarray(ang, dtype=np.float64)),
+            ego,
+        )
+
+    def lonlat(self, x: float, y: float) -> tuple[float, float]:
+        """SUMO's own geo conversion of a world point: (lon, lat) degrees."""
+        return self.libsumo.simulation.convertGeo(x, y)
+
+
+__all__ = ["SumoBackend", "write_trips", "EGO"]

@@ -1,0 +1,129 @@
+"""Turn a run of simulator frames into a :class:`~simgen.scene.Scene`.
+
+Steps: pick the scene's agents (those within ``camera.radius`` of the camera at some
+frame), stack their exact states into ``(T, N)`` arrays, compute the camera matrices,
+project points and boxes, decide visibility, and draw the positioning noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from simgen import camera as cam
+from simgen.backends.base import AgentInfo, FrameState
+from simgen.config import GeneratorConfig
+from simgen.noise import draw_scene_noise
+from simgen.scene import Scene
+from simgen.visibility import BuildingIndex, occlusion
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    name: str
+    proj: str
+    lat0: float
+    lon0: float
+
+
+@lru_cache(maxsize=8)
+def _transformer(proj: str):
+    from pyproj import Transformer
+
+    return Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
+
+
+def to_latlon(xy: np.ndarray, proj: str) -> np.ndarray:
+    """World points (..., 2) metres -> (..., 2) WGS84 (lat, lon) degrees with the map's projection."""
+    lon, lat = _transformer(proj).transform(xy[..., 0], xy[..., 1])
+    return np.stack([lat, lon], axis=-1)
+
+
+def stack_frames(frames: list[FrameState], agents: list[AgentInfo], cam_xy: np.ndarray, radius: float):
+    """Exact states of the agents that come within ``radius`` metres of the camera.
+
+    Returns ids (N,), types (N,), size (N, 3), pos (T, N, 3) footprint centres,
+    heading (T, N), present (T, N), with agents sorted by id.
+    """
+    T = len(frames)
+    counts = np.array([len(f.codes) for f in frames])
+    frame = np.repeat(np.arange(T), counts)
+    codes = np.concatenate([f.codes for f in frames]) if T else np.zeros(0, dtype=np.int64)
+    xy = np.concatenate([f.xy for f in frames]).reshape(-1, 2)
+    heading = np.concatenate([f.heading for f in frames])
+    offset = np.array([a.offset for a in agents])[codes]
+    xy = xy - offset[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    d2 = ((xy - cam_xy[frame]) ** 2).sum(axis=1)
+    near = np.unique(codes[d2 <= radius * radius])
+    ids = np.array([agents[c].id for c in near], dtype=object)
+    order = np.argsort(ids, kind="stable")
+    near, ids = near[order], ids[order]
+    N = len(near)
+    col = np.full(len(agents), -1)
+    col[near] = np.arange(N)
+    cols = col[codes]
+    keep = cols >= 0
+    frame, cols, xy, heading = frame[keep], cols[keep], xy[keep], heading[keep]
+    info = [agents[c] for c in near]
+    pos = np.full((T, N, 3), np.nan)
+    pos[frame, cols, :2] = xy
+    pos[frame, cols, 2] = 0.0
+    head = np.full((T, N), np.nan)
+    head[frame, cols] = heading
+    present = np.zeros((T, N), dtype=bool)
+    present[frame, cols] = True
+    types = np.array([a.type for a in info], dtype=object)
+    size = np.array([[a.length, a.width, a.height] for a in info], dtype=np.float64).reshape(N, 3)
+    return ids, types, size, pos, head, present
+
+
+def build_scene(
+    scene_id: int,
+    seed: int,
+    frames: list[FrameState],
+    agents: list[AgentInfo],
+    cam_pose: np.ndarray,
+    cfg: GeneratorConfig,
+    map_info: MapInfo,
+    buildings: BuildingIndex | None,
+    noise_seed: int,
+) -> Scene:
+    """Assemble one scene from ``T`` frames and the camera poses (T, 6)."""
+    c = cfg.camera
+    intr = cam.get_intrinsics(c.intrinsics)
+    K = intr.K
+    ids, types, size, pos, heading, present = stack_frames(frames, agents, cam_pose[:, :2], c.radius)
+    T, N = present.shape
+    extrinsic = cam.extrinsics(cam_pose)
+    P = cam.projection_matrices(K, extrinsic)
+    safe_pos = np.where(present[..., None], pos, 0.0)
+    safe_heading = np.where(present, heading, 0.0)
+    center2d, box2d, depth = cam.project_boxes(P, safe_pos, safe_heading, size)
+    in_front = present & (depth > c.near)
+    in_fov = in_front & cam.in_image(center2d, intr.width, intr.height)
+    W, H = intr.width, intr.height
+    with np.errstate(invalid="ignore"):
+        box_ok = in_front & np.isfinite(box2d).all(axis=2)
+        overlaps = box_ok & (box2d[..., 2] > 0) & (box2d[..., 0] < W) & (box2d[..., 3] > 0) & (box2d[..., 1] < H)
+    candidates = in_fov & box_ok & (depth <= c.far)
+    occ = occlusion(box2d, depth, candidates, overlaps, K, extrinsic, buildings)
+    with np.errstate(invalid="ignore"):
+        visible = candidates & (occ <= c.max_occlusion)
+
+    gps, gps_valid = draw_scene_noise(pos[..., :2], types, cfg.dt, cfg.noise, noise_seed)
+    gps[~present] = np.nan
+    gps_valid &= present
+    latlon = to_latlon(gps, map_info.proj)
+    for arr in (center2d, box2d, depth):
+        arr[~present] = np.nan
+    noise = {"seed": int(noise_seed), **cfg.noise.resolved()}
+    return Scene(
+        scene_id=int(scene_id), seed=int(seed), backend=cfg.backend, map=map_info.name, fps=cfg.fps,
+        image_size=(W, H), K=K, lat0=map_info.lat0, lon0=map_info.lon0, noise=noise,
+        time=np.array([f.time for f in frames]), ego_pose=cam_pose, extrinsic=extrinsic, P=P,
+        agent_id=ids, agent_type=types, size=size, pos=pos, heading=heading, present=present,
+        gps=gps, gps_valid=gps_valid, latlon=latlon, box2d=box2d, center2d=center2d, depth=depth,
+        in_front=in_front, in_fov=in_fov, occlusion=occ, visible=visible,
+    )

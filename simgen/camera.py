@@ -1,0 +1,207 @@
+"""Pinhole camera: intrinsics, mount, per-frame extrinsics, projection and field of view.
+
+Frames and conventions
+----------------------
+* World: SUMO's frame, x east, y north, z up, metres.
+* Camera: OpenCV's, x right, y down, z forward (optical axis), metres.
+* Image: pixels, origin at the top-left corner, u to the right, v down.
+* Camera pose angles: ``yaw`` is the optical axis' heading in radians from +x,
+  counter-clockwise; ``pitch`` is positive when the camera looks down; ``roll`` is positive
+  when the camera turns clockwise about its optical axis (the image content turns
+  counter-clockwise).
+
+``P = K @ [R | t]`` maps homogeneous world points to ``(u*w, v*w, w)`` where ``w`` is the
+camera-frame depth (``K``'s last row is ``[0, 0, 1]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen.errors import SimgenError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels for an image of ``width`` x ``height`` pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) float64 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(W, H) in pixels."""
+        return (self.width, self.height)
+
+
+INTRINSICS_PRESETS: dict[str, Intrinsics] = {
+    # Vi-Fi's ZED camera at 1280x720 (left lens).
+    "zed-720p": Intrinsics(fx=528.4, fy=527.9, cx=638.9, cy=359.3, width=1280, height=720),
+    # A generic 1920x1080 camera with about 85 degrees of horizontal field of view.
+    "generic-1080p": Intrinsics(fx=1050.0, fy=1050.0, cx=960.0, cy=540.0, width=1920, height=1080),
+}
+
+
+def get_intrinsics(name: str) -> Intrinsics:
+    try:
+        return INTRINSICS_PRESETS[name]
+    except KeyError:
+        known = ", ".join(sorted(INTRINSICS_PRESETS))
+        raise SimgenError(f"unknown camera intrinsics preset {name!r}; use one of: {known}") from None
+
+
+def rotation_world_to_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """World-to-camera rotations for camera angles of shape (T,); returns (T, 3, 3).
+
+    Rows of each matrix are the camera's x (right), y (down) and z (forward) axes written in
+    world coordinates.
+    """
+    yaw, pitch, roll = (np.asarray(a, dtype=np.float64) for a in (yaw, pitch, roll))
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    zero = np.zeros_like(yaw)
+    forward = np.stack([cp * cy, cp * sy, -sp], axis=-1)
+    right = np.stack([sy, -cy, zero], axis=-1)
+    down = np.cross(forward, right)
+    cr, sr = np.cos(roll)[..., None], np.sin(roll)[..., None]
+    x_axis = cr * right + sr * down
+    y_axis = -sr * right + cr * down
+    return np.stack([x_axis, y_axis, forward], axis=-2)
+
+
+def extrinsics(pose: np.ndarray) -> np.ndarray:
+    """World-to-camera ``[R | t]`` for camera poses (T, 6) = x, y, z, yaw, pitch, roll.
+
+    Returns (T, 3, 4) float64.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    R = rotation_world_to_camera(pose[:, 3], pose[:, 4], pose[:, 5])
+    t = -np.einsum("tij,tj->ti", R, pose[:, :3])
+    return np.concatenate([R, t[:, :, None]], axis=2)
+
+
+def projection_matrices(K: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
+    """``P = K @ [R | t]`` for every frame: (3, 3) and (T, 3, 4) -> (T, 3, 4)."""
+    return np.einsum("ij,tjk->tik", K, extrinsic)
+
+
+def _project_raw(P: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 3, 4) and (T, M, 3) -> u (T, M), v (T, M), depth (T, M); u, v garbage where depth <= 0."""
+    hom = flat @ P[:, :, :3].transpose(0, 2, 1) + P[:, None, :, 3]
+    depth = hom[..., 2]
+    safe = np.where(depth > 0, depth, 1.0)
+    return hom[..., 0] / safe, hom[..., 1] / safe, depth
+
+
+def project(P: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Project world points with per-frame matrices.
+
+    Args:
+        P: (T, 3, 4) projection matrices.
+        points: (T, ..., 3) world points in metres; frame ``t`` uses ``P[t]``.
+
+    Returns:
+        ``uv`` (T, ..., 2) pixels and ``depth`` (T, ...) metres. Where the depth is not
+        positive the point is at or behind the camera and ``uv`` is NaN.
+    """
+    T = P.shape[0]
+    u, v, depth = _project_raw(P, points.reshape(T, -1, 3))
+    uv = np.stack([u, v], axis=-1)
+    uv[depth <= 0] = np.nan
+    return uv.reshape(*points.shape[:-1], 2), depth.reshape(points.shape[:-1])
+
+
+def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """The 8 corners of agents' 3D boxes.
+
+    Args:
+        pos: (..., 3) reference point (centre of the footprint, on the ground), metres.
+        heading: (...) radians from +x, counter-clockwise.
+        size: (..., 3) length, width, height in metres (broadcast against ``pos``).
+
+    Returns:
+        (..., 8, 3) corners: the 4 ground corners then the 4 roof corners.
+    """
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    half_l = 0.5 * size[..., 0:1]
+    half_w = 0.5 * size[..., 1:2]
+    signs = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=np.float64)
+    dl = signs[:, 0] * half_l  # (..., 4)
+    dw = signs[:, 1] * half_w
+    x = pos[..., 0:1] + dl * c - dw * s
+    y = pos[..., 1:2] + dl * s + dw * c
+    z0 = np.broadcast_to(pos[..., 2:3], x.shape)
+    z1 = z0 + size[..., 2:3]
+    ground = np.stack([x, y, z0], axis=-1)
+    roof = np.stack([x, y, z1], axis=-1)
+    return np.concatenate([ground, roof], axis=-2)
+
+
+def project_boxes(
+    P: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project agents' reference points and 3D boxes.
+
+    Args:
+        P: (T, 3, 4); pos: (T, N, 3); heading: (T, N); size: (N, 3) or (T, N, 3).
+
+    Returns:
+        ``center2d`` (T, N, 2), ``box2d`` (T, N, 4) as x1, y1, x2, y2 (NaN unless all 8
+        corners are in front of the camera) and ``depth`` (T, N) of the reference point.
+    """
+    T, N = heading.shape
+    size = np.broadcast_to(size, pos.shape)
+    center2d, depth = project(P, pos)
+    corners = box_corners(pos, heading, size)  # (T, N, 8, 3)
+    u, v, cdepth = (a.reshape(T, N, 8) for a in _project_raw(P, corners.reshape(T, -1, 3)))
+    box = np.stack([u.min(axis=2), v.min(axis=2), u.max(axis=2), v.max(axis=2)], axis=-1)
+    box[cdepth.min(axis=2) <= 0] = np.nan
+    return center2d, box, depth
+
+
+def in_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """True where a pixel position lies inside the image, ``0 <= u < W`` and ``0 <= v < H``."""
+    u, v = uv[..., 0], uv[..., 1]
+    with np.errstate(invalid="ignore"):
+        return (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
+
+@dataclass(frozen=True)
+class Mount:
+    """Where the camera sits on the ego vehicle, relative to its footprint centre.
+
+    ``height`` metres above the ground, ``forward`` / ``lateral`` metres along / to the left
+    of the vehicle's heading, ``yaw`` radians relative to the heading (counter-clockwise),
+    ``pitch`` radians (positive looks down), ``roll`` radians.
+    SUMO reports a vehicle's front-bumper centre; the backend converts it to the footprint
+    centre before the mount is applied.
+    """
+
+    height: float = 1.6
+    forward: float = 1.5
+    lateral: float = 0.0
+    yaw: float = 0.0
+    pitch: float = 0.05
+    roll: float = 0.0
+
+
+def mounted_pose(xy: np.ndarray, heading: np.ndarray, ground_z: np.ndarray, mount: Mount) -> np.ndarray:
+    """Camera poses (T, 6) for a vehicle at footprint centres ``xy`` (T, 2) with ``heading`` (T,)."""
+    c, s = np.cos(heading), np.sin(heading)
+    x = xy[:, 0] + mount.forward * c - mount.lateral * s
+    y = xy[:, 1] + mount.forward * s + mount.lateral * c
+    z = ground_z + mount.height
+    T = len(heading)
+    return np.stack(
+        [x, y, z, heading + mount.yaw, np.full(T, mount.pitch), np.full(T, mount.roll)], axis=1
+    )

@@ -1,0 +1,102 @@
+"""Produce one chunk: one simulation, warmed up once, cut into consecutive scenes.
+
+A chunk's content depends only on the generator config, the run seed and the chunk index,
+so a dataset is the same whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simgen import camera as cam
+from simgen import seeds
+from simgen.build import MapInfo, build_scene
+from simgen.config import GeneratorConfig
+from simgen.scene import Scene
+from simgen.visibility import BuildingIndex
+
+
+@dataclass(frozen=True)
+class StaticView:
+    """A fixed camera: pose (6,) looking at a junction."""
+
+    pose: np.ndarray
+
+
+def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
+    """Candidate fixed-camera poses: on each incoming road of each traffic-light junction,
+    ``static_offset`` metres back from the junction, over the right sidewalk, facing it."""
+    from simgen.backends.sumo_map import _read_net
+
+    net = _read_net(str(net_file))
+    c = cfg.camera
+    views = []
+    for node in sorted(net.getNodes(), key=lambda n: n.getID()):
+        if node.getType() != "traffic_light":
+            continue
+        jx, jy = node.getCoord()[:2]
+        for edge in sorted(node.getIncoming(), key=lambda e: e.getID()):
+            if edge.getFunction() != "":
+                continue
+            shape = np.asarray(edge.getShape())[:, :2]
+            d = shape[-1] - shape[-2]
+            d = d / (np.linalg.norm(d) + 1e-9)
+            right = np.array([d[1], -d[0]])
+            width = sum(lane.getWidth() for lane in edge.getLanes())
+            p = np.array([jx, jy]) - c.static_offset * d + (0.5 * width + 1.0) * right
+            yaw = float(np.arctan2(jy - p[1], jx - p[0]))
+            views.append(np.array([p[0], p[1], c.static_height, yaw, c.static_pitch, 0.0]))
+    return views
+
+
+def run_chunk(
+    cfg: GeneratorConfig, chunk: int, map_dir: Path, map_info: MapInfo, buildings: BuildingIndex | None
+) -> list[Scene]:
+    """Simulate chunk ``chunk`` and return its scenes."""
+    from simgen.backends.sumo import SumoBackend
+
+    scene_ids = cfg.chunk_scenes(chunk)
+    T = cfg.frames
+    duration = cfg.traffic.warmup + len(scene_ids) * T * cfg.dt + 10.0
+    net_file = Path(map_dir) / "net.net.xml"
+    ego = cfg.camera.mode == "ego"
+    views = static_views(net_file, cfg) if not ego else []
+    backend = SumoBackend(net_file, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=ego)
+    scenes: list[Scene] = []
+    backend.start()
+    try:
+        backend.warm_up(cfg.traffic.warmup)
+        last_ego = None
+        for sid in scene_ids:
+            sseed = seeds.scene_seed(cfg.seed, sid)
+            frames = []
+            ego_states = np.zeros((T, 4))
+            for t in range(T):
+                backend.step()
+                f = backend.read_state()
+                frames.append(f)
+                last_ego = f.ego if f.ego is not None else last_ego
+                ego_states[t] = last_ego if last_ego is not None else (0.0, 0.0, 0.0, 0.0)
+            if ego:
+                pose = cam.mounted_pose(ego_states[:, :2], ego_states[:, 3], ego_states[:, 2], cfg.camera.mount)
+            else:
+                rng = np.random.default_rng(sseed)
+                pose = np.repeat(views[int(rng.integers(len(views)))][None], T, axis=0)
+            scenes.append(
+                build_scene(sid, sseed, frames, backend.agents, pose, cfg, map_info, buildings, seeds.noise_seed(cfg.seed, sid))
+            )
+    finally:
+        backend.close()
+    return scenes
+
+
+def load_map_info(map_dir: Path) -> tuple[MapInfo, BuildingIndex]:
+    from simgen.backends.sumo_map import load_buildings
+
+    meta = json.loads((Path(map_dir) / "map.json").read_text())
+    info = MapInfo(meta["name"], meta["proj"], meta["lat0"], meta["lon0"])
+    return info, BuildingIndex(load_buildings(map_dir))

@@ -1,0 +1,191 @@
+"""Generator configuration: plain frozen dataclasses with every default on one screen.
+
+Units: metres, seconds, radians, pixels. ``GeneratorConfig.validate`` rejects impossible
+values with one sentence naming the field and the fix.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from simgen.camera import INTRINSICS_PRESETS, Mount
+from simgen.errors import SimgenError
+from simgen.noise import NoiseConfig
+
+BACKENDS = ("sumo", "highway")
+MAP_KINDS = ("grid", "spider", "rand")
+CAMERA_MODES = ("ego", "static")
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """A road network made at run time with SUMO's netgenerate."""
+
+    kind: str = "grid"  # grid | spider | rand
+    size: int = 4  # grid: junctions per side; spider: arms; rand: iterations/10
+    spacing: float = 100.0  # m: grid block length, spider ring spacing, rand mean edge length
+    lanes: int = 2  # lanes per direction
+    lat0: float = 40.5215  # geo origin (degrees) of the world frame's (0, 0)
+    lon0: float = -74.4580
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Vehicles and pedestrians inserted as Poisson processes."""
+
+    vehicle_rate: float = 0.5  # vehicles inserted per second over the whole network
+    pedestrian_rate: float = 0.6  # persons inserted per second
+    truck_share: float = 0.05  # fraction of vehicles that are trucks
+    bus_share: float = 0.03
+    bicycle_share: float = 0.05
+    warmup: float = 200.0  # s simulated before the first recorded frame
+
+
+@dataclass(frozen=True)
+class BuildingConfig:
+    """Building footprints in the blocks between roads (occluders)."""
+
+    enabled: bool = True
+    setback: float = 2.5  # m between a building and the nearest lane edge
+    lot: float = 24.0  # m, nominal lot size a block is cut into
+    gap: float = 4.0  # m between neighbouring buildings
+    min_height: float = 8.0  # m; taller than any camera, so occlusion is a 2D test
+    max_height: float = 30.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The camera and what counts as in-sight."""
+
+    mode: str = "ego"  # ego: on a moving vehicle | static: fixed, looking at a junction
+    intrinsics: str = "zed-720p"
+    mount: Mount = field(default_factory=Mount)
+    static_height: float = 5.0  # m, static mode
+    static_pitch: float = 0.18  # rad down, static mode
+    static_offset: float = 22.0  # m from the junction centre, static mode
+    near: float = 0.5  # m; closer points are not "in front"
+    far: float = 60.0  # m; farther agents are never in-sight
+    max_occlusion: float = 0.5  # an agent more hidden than this is not in-sight
+    radius: float = 70.0  # m; agents this close to the camera at some frame join the scene
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Everything that decides a dataset's content (with the seed)."""
+
+    n: int = 1000  # scenes
+    seed: int = 0
+    backend: str = "sumo"
+    frames: int = 200  # frames per scene (T_obs + T_pred)
+    fps: float = 10.0
+    scenes_per_sim: int = 50  # scenes cut from one simulation (start-up paid once)
+    map: MapConfig = field(default_factory=MapConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    buildings: BuildingConfig = field(default_factory=BuildingConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.fps
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n // self.scenes_per_sim)
+
+    def chunk_scenes(self, chunk: int) -> range:
+        start = chunk * self.scenes_per_sim
+        return range(start, min(self.n, start + self.scenes_per_sim))
+
+    def validate(self) -> GeneratorConfig:
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                raise SimgenError(msg)
+
+        need(self.n >= 1, f"--n must be at least 1 scene, got {self.n}")
+        need(self.backend in BACKENDS, f"unknown backend {self.backend!r}; use one of: {', '.join(BACKENDS)}")
+        need(self.frames >= 2, f"--frames must be at least 2, got {self.frames}")
+        need(self.fps > 0 and self.fps <= 100, f"--fps must be in (0, 100] Hz, got {self.fps}")
+        need(self.scenes_per_sim >= 1, f"scenes_per_sim must be at least 1, got {self.scenes_per_sim}")
+        m = self.map
+        need(m.kind in MAP_KINDS, f"unknown map {m.kind!r}; use one of: {', '.join(MAP_KINDS)}")
+        need(2 <= m.size <= 20, f"map size must be in [2, 20], got {m.size}")
+        need(30 <= m.spacing <= 1000, f"map spacing must be in [30, 1000] m, got {m.spacing}")
+        need(1 <= m.lanes <= 4, f"map lanes must be in [1, 4], got {m.lanes}")
+        t = self.traffic
+        need(t.vehicle_rate >= 0 and t.pedestrian_rate >= 0, "traffic rates must be >= 0 per second")
+        shares = t.truck_share + t.bus_share + t.bicycle_share
+        need(min(t.truck_share, t.bus_share, t.bicycle_share) >= 0 and shares <= 1,
+             "traffic shares must be >= 0 and add up to at most 1")
+        need(t.warmup >= 0, f"traffic warmup must be >= 0 s, got {t.warmup}")
+        c = self.camera
+        need(c.mode in CAMERA_MODES, f"unknown camera mode {c.mode!r}; use ego or static")
+        need(c.intrinsics in INTRINSICS_PRESETS,
+             f"unknown intrinsics {c.intrinsics!r}; use one of: {', '.join(INTRINSICS_PRESETS)}")
+        need(0 < c.near < c.far, f"camera near/far must satisfy 0 < near < far, got {c.near}, {c.far}")
+        need(0 <= c.max_occlusion <= 1, f"camera max_occlusion must be in [0, 1], got {c.max_occlusion}")
+        need(c.radius > 0, "camera radius must be > 0 m")
+        b = self.buildings
+        top = max(c.mount.height, c.static_height)
+        need(not b.enabled or b.min_height > top,
+             f"building min_height ({b.min_height} m) must exceed the camera height ({top} m)")
+        need(b.min_height <= b.max_height, "building min_height must be <= max_height")
+        self.noise.resolved()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["noise"] = self.noise.resolved()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
+        d = dict(d)
+        cam = dict(d.pop("camera"))
+        cam["mount"] = Mount(**cam["mount"])
+        return cls(
+            map=MapConfig(**d.pop("map")),
+            traffic=TrafficConfig(**d.pop("traffic")),
+            buildings=BuildingConfig(**d.pop("buildings")),
+            camera=CameraConfig(**cam),
+            noise=NoiseConfig.from_resolved(d.pop("noise")),
+            **d,
+        )
+
+
+def replace(cfg: Any, **changes: Any) -> Any:
+    """``dataclasses.replace`` that names the bad key instead of a TypeError."""
+    names = {f.name for f in dataclasses.fields(cfg)}
+    unknown = set(changes) - names
+    if unknown:
+        raise SimgenError(
+            f"unknown option(s) {', '.join(sorted(unknown))} for {type(cfg).__name__}; "
+            f"known: {', '.join(sorted(names))}"
+        )
+    return dataclasses.replace(cfg, **changes)
+
+
+# Scenario presets: named overrides of the defaults (``--preset``).
+SCENARIO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # An ego car in a grid town with cars, trucks, buses, cyclists and pedestrians.
+    "urban": {},
+    # Vi-Fi-like: a fixed camera at a busy crossing, mostly pedestrians.
+    "vifi": {
+        "camera": {"mode": "static"},
+        "traffic": {"pedestrian_rate": 1.2, "vehicle_rate": 0.3},
+    },
+    # Sparse suburb: fewer agents, longer blocks.
+    "sparse": {"map": {"spacing": 150.0}, "traffic": {"vehicle_rate": 0.2, "pedestrian_rate": 0.2}},
+    # Dense downtown: short blocks, heavy traffic.
+    "dense": {"map": {"spacing": 80.0}, "traffic": {"vehicle_rate": 0.8, "pedestrian_rate": 1.0}},
+}
+
+
+def apply_preset(cfg: GeneratorConfig, name: str) -> GeneratorConfig:
+    if name not in SCENARIO_PRESETS:
+        raise SimgenError(f"unknown preset {name!r}; use one of: {', '.join(SCENARIO_PRESETS)}")
+    for group, changes in SCENARIO_PRESETS[name].items():
+        cfg = replace(cfg, **{group: replace(getattr(cfg, group), **changes)})
+    return cfg

@@ -1,0 +1,259 @@
+"""``python -m simgen.generate``: simulate scenes and write a dataset.
+
+Example::
+
+    python -m simgen.generate --n 1000 --out data/sim --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from collections import Counter
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from simgen import __version__
+from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
+from simgen.dataset import FORMAT, FORMAT_VERSION, MANIFEST, TABLES, read_manifest, sha256, write_json_atomic, write_shard
+from simgen.errors import SimgenError, cli_errors
+from simgen.noise import parse_noise_spec
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m simgen.generate",
+        description="Simulate pedestrian and vehicle scenes with exact ground truth and write a dataset.",
+    )
+    p.add_argument("--n", type=int, default=1000, help="number of scenes (default 1000)")
+    p.add_argument("--out", type=Path, default=Path("data/sim"), help="dataset folder (default data/sim)")
+    p.add_argument("--seed", type=int, default=0, help="run seed; same seed and config, same dataset (default 0)")
+    p.add_argument("--backend", default="sumo", help="simulator: sumo (default)")
+    p.add_argument("--map", default=None, help="road network: grid (default), spider or rand")
+    p.add_argument("--map-size", type=int, default=None, help="grid junctions per side / spider arms (default 4)")
+    p.add_argument("--map-spacing", type=float, default=None, help="block length in metres (default 100)")
+    p.add_argument("--frames", type=int, default=200, help="frames per scene (default 200 = 100 observed + 100 predicted)")
+    p.add_argument("--fps", type=float, default=10.0, help="frame rate in Hz (default 10)")
+    p.add_argument("--camera", default=None, choices=None, help="ego (camera on a moving car, default) or static (fixed at a crossing)")
+    p.add_argument("--preset", default="urban", help=f"scenario preset: {', '.join(SCENARIO_PRESETS)} (default urban)")
+    p.add_argument("--noise", default=None, help="positioning noise: a preset (phone, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... or JSON")
+    p.add_argument("--scenes-per-sim", type=int, default=50, help="scenes cut from one simulation (default 50)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
+    cfg = apply_preset(GeneratorConfig(), a.preset)
+    cfg = replace(cfg, n=a.n, seed=a.seed, backend=a.backend, frames=a.frames, fps=a.fps, scenes_per_sim=a.scenes_per_sim)
+    m = {k: v for k, v in (("kind", a.map), ("size", a.map_size), ("spacing", a.map_spacing)) if v is not None}
+    if m:
+        cfg = replace(cfg, map=replace(cfg.map, **m))
+    if a.camera is not None:
+        cfg = replace(cfg, camera=replace(cfg.camera, mode=a.camera))
+    if a.noise is not None:
+        cfg = replace(cfg, noise=parse_noise_spec(a.noise))
+    if a.workers < 1:
+        raise SimgenError(f"--workers must be at least 1, got {a.workers}")
+    if a.resume and a.overwrite:
+        raise SimgenError("--resume and --overwrite contradict each other; pass one of them")
+    return cfg.validate()
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"simgen": __version__, "python": sys.version.split()[0]}
+    for pkg in ("numpy", "pyarrow", "eclipse-sumo", "libsumo", "shapely", "pyproj", "highway-env"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) -> dict[str, Any]:
+    """Check --out and return the manifest to continue from (a fresh one if new)."""
+    if out.exists() and not out.is_dir():
+        raise SimgenError(f"--out {out} is a file, not a folder; choose a folder path")
+    existing = out / MANIFEST
+    if out.is_dir() and any(out.iterdir()):
+        if not existing.is_file():
+            raise SimgenError(f"--out {out} is not empty and holds no OST-Sim dataset; choose an empty or new folder")
+        if overwrite:
+            read_manifest(out)  # refuse to delete anything that is not ours
+            for name in (*TABLES, "maps"):
+                shutil.rmtree(out / name, ignore_errors=True)
+            existing.unlink()
+        elif resume:
+            manifest = read_manifest(out)
+            if manifest["config"] != cfg.to_dict():
+                raise SimgenError(
+                    f"the dataset in {out} was made with a different config; rerun with its flags, "
+                    "or use --overwrite or a new --out"
+                )
+            return manifest
+        else:
+            raise SimgenError(f"a dataset already exists in {out}; pass --resume to continue it or --overwrite to replace it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise SimgenError(f"cannot write to --out {out} ({exc.strerror}); choose a writable folder") from None
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "config": cfg.to_dict(), "seed": cfg.seed,
+        "n_scenes": cfg.n, "n_chunks": cfg.n_chunks, "versions": versions(), "shards": [], "complete": False,
+    }
+
+
+def verified_chunks(out: Path, manifest: dict[str, Any]) -> set[int]:
+    """Chunks whose files exist and match the manifest; drops the rest from it."""
+    good = []
+    for rec in manifest["shards"]:
+        ok = all(
+            (out / f["path"]).is_file() and sha256(out / f["path"]) == f["sha256"] for f in rec["files"].values()
+        )
+        if ok:
+            good.append(rec)
+    manifest["shards"] = good
+    return {r["chunk"] for r in good}
+
+
+def clean_partial(out: Path, keep: set[int]) -> None:
+    """Remove temporary files and shards that the manifest does not list."""
+    from simgen.dataset import shard_name
+
+    names = {shard_name(c) for c in keep}
+    for table in TABLES:
+        folder = out / table
+        if folder.is_dir():
+            for f in folder.iterdir():
+                if f.name not in names:
+                    f.unlink()
+    for f in out.glob(".tmp-*"):
+        shutil.rmtree(f, ignore_errors=True)
+
+
+# -- worker side ----------------------------------------------------------------------
+_map_cache: dict[str, Any] = {}
+
+
+def chunk_stats(scenes) -> dict[str, Any]:
+    agents: Counter = Counter()
+    rows = visible = 0
+    for sc in scenes:
+        agents.update(sc.agent_type.tolist())
+        rows += int(sc.present.sum())
+        visible += int(sc.visible.sum())
+    return {"agents": dict(agents), "rows": rows, "visible": visible}
+
+
+def produce_chunk(cfg_dict: dict[str, Any], chunk: int, out: str) -> dict[str, Any]:
+    """Simulate one chunk and write its shard (runs in a worker process)."""
+    from simgen.chunk import load_map_info, run_chunk
+
+    cfg = GeneratorConfig.from_dict(cfg_dict)
+    map_dir = Path(out) / "maps" / _map_dir_name(cfg)
+    if str(map_dir) not in _map_cache:
+        _map_cache[str(map_dir)] = load_map_info(map_dir)
+    info, buildings = _map_cache[str(map_dir)]
+    scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
+    record = write_shard(Path(out), chunk, scenes)
+    record["stats"] = chunk_stats(scenes)
+    return record
+
+
+def _map_dir_name(cfg: GeneratorConfig) -> str:
+    from simgen.backends.sumo_map import map_name
+
+    return f"{map_name(cfg.map)}-s{cfg.seed}"
+
+
+# -- driver ---------------------------------------------------------------------------
+def generate(cfg: GeneratorConfig, out: Path, workers: int = 1, resume: bool = False,
+             overwrite: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Generate (or finish) the dataset ``out``; returns the final manifest."""
+    from tqdm import tqdm
+
+    from simgen.backends.sumo_map import build_map
+
+    if cfg.backend != "sumo":
+        raise SimgenError(f"backend {cfg.backend!r} cannot write datasets yet; use --backend sumo")
+    out = Path(out)
+    manifest = prepare_out(out, cfg, resume, overwrite)
+    done = verified_chunks(out, manifest)
+    clean_partial(out, done)
+    build_map(cfg.map, cfg.buildings, cfg.seed, out / "maps" / _map_dir_name(cfg))
+    write_json_atomic(out / MANIFEST, manifest)
+    todo = [c for c in range(cfg.n_chunks) if c not in done]
+    cfg_dict = cfg.to_dict()
+    bar = tqdm(total=cfg.n, initial=sum(len(cfg.chunk_scenes(c)) for c in done), unit="scene",
+               disable=not progress, desc="simulating", file=sys.stderr)
+
+    def finish(record: dict[str, Any]) -> None:
+        manifest["shards"].append(record)
+        manifest["shards"].sort(key=lambda r: r["chunk"])
+        write_json_atomic(out / MANIFEST, manifest)
+        bar.update(len(record["scene_ids"]))
+
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for c in todo:
+                finish(produce_chunk(cfg_dict, c, str(out)))
+        else:
+            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
+                pending = {pool.submit(produce_chunk, cfg_dict, c, str(out)) for c in todo}
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        finish(fut.result())
+    finally:
+        bar.close()
+    manifest["complete"] = True
+    write_json_atomic(out / MANIFEST, manifest)
+    return manifest
+
+
+def summary(manifest: dict[str, Any], elapsed: float, out: Path) -> str:
+    agents: Counter = Counter()
+    rows = visible = 0
+    for rec in manifest["shards"]:
+        st = rec["stats"]
+        agents.update(st["agents"])
+        rows += st["rows"]
+        visible += st["visible"]
+    n = sum(len(r["scene_ids"]) for r in manifest["shards"])
+    ins = visible / rows if rows else 0.0
+    by_type = ", ".join(f"{k} {v}" for k, v in sorted(agents.items()))
+    return (
+        f"dataset   {out}\n"
+        f"scenes    {n} ({manifest['config']['frames']} frames at {manifest['config']['fps']:g} Hz)\n"
+        f"agents    {sum(agents.values())} ({by_type})\n"
+        f"in-sight  {ins:.1%} of agent-frames, out-of-sight {1 - ins:.1%}\n"
+        f"elapsed   {elapsed:.1f} s ({n / max(elapsed, 1e-9):.1f} scenes/s)"
+    )
+
+
+@cli_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    cfg = config_from_args(args)
+    t0 = time.perf_counter()
+    manifest = generate(cfg, args.out, workers=args.workers, resume=args.resume,
+                        overwrite=args.overwrite, progress=not args.quiet)
+    print(summary(manifest, time.perf_counter() - t0, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONHASHSEED", "0")
+    sys.exit(main())
