@@ -42,6 +42,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--camera", default=None, choices=None, help="ego (camera on a moving car, default) or static (fixed at a crossing)")
     p.add_argument("--preset", default="urban", help=f"scenario preset: {', '.join(SCENARIO_PRESETS)} (default urban)")
     p.add_argument("--noise", default=None, help="positioning noise: a preset (phone, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... or JSON")
+    p.add_argument("--warmup", type=float, default=None, help="seconds simulated before the first recorded frame (default 200)")
     p.add_argument("--scenes-per-sim", type=int, default=50, help="scenes cut from one simulation (default 50)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
@@ -56,6 +57,8 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
     m = {k: v for k, v in (("kind", a.map), ("size", a.map_size), ("spacing", a.map_spacing)) if v is not None}
     if m:
         cfg = replace(cfg, map=replace(cfg.map, **m))
+    if a.warmup is not None:
+        cfg = replace(cfg, traffic=replace(cfg.traffic, warmup=a.warmup))
     if a.camera is not None:
         cfg = replace(cfg, camera=replace(cfg.camera, mode=a.camera))
     if a.noise is not None:
