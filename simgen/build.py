@@ -7,13 +7,14 @@ project points and boxes, decide visibility, and draw the positioning noise.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from simgen import camera as cam
-from simgen.backends.base import AgentInfo, FrameState
+from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.config import GeneratorConfig
 from simgen.noise import draw_scene_noise
 from simgen.scene import Scene
@@ -41,32 +42,32 @@ def to_latlon(xy: np.ndarray, proj: str) -> np.ndarray:
     return np.stack([lat, lon], axis=-1)
 
 
-def stack_frames(frames: list[FrameState], agents: list[AgentInfo], cam_xy: np.ndarray, radius: float):
+def stack_frames(
+    batch: FrameBatch, info_of: Callable[[str], AgentInfo], cam_xy: np.ndarray, radius: float
+):
     """Exact states of the agents that come within ``radius`` metres of the camera.
 
     Returns ids (N,), types (N,), size (N, 3), pos (T, N, 3) footprint centres,
     heading (T, N), present (T, N), with agents sorted by id.
     """
-    T = len(frames)
-    counts = np.array([len(f.codes) for f in frames])
-    frame = np.repeat(np.arange(T), counts)
-    codes = np.concatenate([f.codes for f in frames]) if T else np.zeros(0, dtype=np.int64)
-    xy = np.concatenate([f.xy for f in frames]).reshape(-1, 2)
-    heading = np.concatenate([f.heading for f in frames])
-    offset = np.array([a.offset for a in agents])[codes]
-    xy = xy - offset[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
-    d2 = ((xy - cam_xy[frame]) ** 2).sum(axis=1)
-    near = np.unique(codes[d2 <= radius * radius])
-    ids = np.array([agents[c].id for c in near], dtype=object)
+    T = batch.n_frames
+    seen, local = np.unique(batch.agent, return_inverse=True)
+    infos = [info_of(batch.ids[c]) for c in seen]
+    offset = np.array([a.offset for a in infos])[local]
+    heading = batch.heading
+    xy = batch.xy - offset[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    d2 = ((xy - cam_xy[batch.frame]) ** 2).sum(axis=1)
+    near = np.unique(local[d2 <= radius * radius])
+    ids = np.array([infos[c].id for c in near], dtype=object)
     order = np.argsort(ids, kind="stable")
     near, ids = near[order], ids[order]
     N = len(near)
-    col = np.full(len(agents), -1)
+    col = np.full(len(seen), -1)
     col[near] = np.arange(N)
-    cols = col[codes]
+    cols = col[local]
     keep = cols >= 0
-    frame, cols, xy, heading = frame[keep], cols[keep], xy[keep], heading[keep]
-    info = [agents[c] for c in near]
+    frame, cols, xy, heading = batch.frame[keep], cols[keep], xy[keep], heading[keep]
+    info = [infos[c] for c in near]
     pos = np.full((T, N, 3), np.nan)
     pos[frame, cols, :2] = xy
     pos[frame, cols, 2] = 0.0
@@ -82,19 +83,21 @@ def stack_frames(frames: list[FrameState], agents: list[AgentInfo], cam_xy: np.n
 def build_scene(
     scene_id: int,
     seed: int,
-    frames: list[FrameState],
-    agents: list[AgentInfo],
+    batch: FrameBatch,
+    info_of: Callable[[str], AgentInfo],
     cam_pose: np.ndarray,
     cfg: GeneratorConfig,
     map_info: MapInfo,
     buildings: BuildingIndex | None,
     noise_seed: int,
 ) -> Scene:
-    """Assemble one scene from ``T`` frames and the camera poses (T, 6)."""
+    """Assemble one scene from a batch of ``T`` frames and the camera poses (T, 6)."""
     c = cfg.camera
     intr = cam.get_intrinsics(c.intrinsics)
     K = intr.K
-    ids, types, size, pos, heading, present = stack_frames(frames, agents, cam_pose[:, :2], c.radius)
+    ids, types, size, pos, heading, present = stack_frames(
+        batch, info_of, cam_pose[:, :2], c.radius
+    )
     T, N = present.shape
     extrinsic = cam.extrinsics(cam_pose)
     P = cam.projection_matrices(K, extrinsic)
@@ -106,7 +109,13 @@ def build_scene(
     W, H = intr.width, intr.height
     with np.errstate(invalid="ignore"):
         box_ok = in_front & np.isfinite(box2d).all(axis=2)
-        overlaps = box_ok & (box2d[..., 2] > 0) & (box2d[..., 0] < W) & (box2d[..., 3] > 0) & (box2d[..., 1] < H)
+        overlaps = (
+            box_ok
+            & (box2d[..., 2] > 0)
+            & (box2d[..., 0] < W)
+            & (box2d[..., 3] > 0)
+            & (box2d[..., 1] < H)
+        )
     candidates = in_fov & box_ok & (depth <= c.far)
     occ = occlusion(box2d, depth, candidates, overlaps, K, extrinsic, buildings)
     with np.errstate(invalid="ignore"):
@@ -120,10 +129,34 @@ def build_scene(
         arr[~present] = np.nan
     noise = {"seed": int(noise_seed), **cfg.noise.resolved()}
     return Scene(
-        scene_id=int(scene_id), seed=int(seed), backend=cfg.backend, map=map_info.name, fps=cfg.fps,
-        image_size=(W, H), K=K, lat0=map_info.lat0, lon0=map_info.lon0, noise=noise,
-        time=np.array([f.time for f in frames]), ego_pose=cam_pose, extrinsic=extrinsic, P=P,
-        agent_id=ids, agent_type=types, size=size, pos=pos, heading=heading, present=present,
-        gps=gps, gps_valid=gps_valid, latlon=latlon, box2d=box2d, center2d=center2d, depth=depth,
-        in_front=in_front, in_fov=in_fov, occlusion=occ, visible=visible,
+        scene_id=int(scene_id),
+        seed=int(seed),
+        backend=cfg.backend,
+        map=map_info.name,
+        fps=cfg.fps,
+        image_size=(W, H),
+        K=K,
+        lat0=map_info.lat0,
+        lon0=map_info.lon0,
+        noise=noise,
+        time=batch.time,
+        ego_pose=cam_pose,
+        extrinsic=extrinsic,
+        P=P,
+        agent_id=ids,
+        agent_type=types,
+        size=size,
+        pos=pos,
+        heading=heading,
+        present=present,
+        gps=gps,
+        gps_valid=gps_valid,
+        latlon=latlon,
+        box2d=box2d,
+        center2d=center2d,
+        depth=depth,
+        in_front=in_front,
+        in_fov=in_fov,
+        occlusion=occ,
+        visible=visible,
     )

@@ -58,7 +58,9 @@ def get_intrinsics(name: str) -> Intrinsics:
         return INTRINSICS_PRESETS[name]
     except KeyError:
         known = ", ".join(sorted(INTRINSICS_PRESETS))
-        raise SimgenError(f"unknown camera intrinsics preset {name!r}; use one of: {known}") from None
+        raise SimgenError(
+            f"unknown camera intrinsics preset {name!r}; use one of: {known}"
+        ) from None
 
 
 def rotation_world_to_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
@@ -195,7 +197,9 @@ class Mount:
     roll: float = 0.0
 
 
-def mounted_pose(xy: np.ndarray, heading: np.ndarray, ground_z: np.ndarray, mount: Mount) -> np.ndarray:
+def mounted_pose(
+    xy: np.ndarray, heading: np.ndarray, ground_z: np.ndarray, mount: Mount
+) -> np.ndarray:
     """Camera poses (T, 6) for a vehicle at footprint centres ``xy`` (T, 2) with ``heading`` (T,)."""
     c, s = np.cos(heading), np.sin(heading)
     x = xy[:, 0] + mount.forward * c - mount.lateral * s

@@ -54,7 +54,11 @@ def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
 
 
 def run_chunk(
-    cfg: GeneratorConfig, chunk: int, map_dir: Path, map_info: MapInfo, buildings: BuildingIndex | None
+    cfg: GeneratorConfig,
+    chunk: int,
+    map_dir: Path,
+    map_info: MapInfo,
+    buildings: BuildingIndex | None,
 ) -> list[Scene]:
     """Simulate chunk ``chunk`` and return its scenes."""
     from simgen.backends.sumo import SumoBackend
@@ -65,33 +69,56 @@ def run_chunk(
     net_file = Path(map_dir) / "net.net.xml"
     ego = cfg.camera.mode == "ego"
     views = static_views(net_file, cfg) if not ego else []
-    backend = SumoBackend(net_file, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=ego)
+    backend = SumoBackend(
+        net_file, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=ego
+    )
     scenes: list[Scene] = []
     backend.start()
     try:
         backend.warm_up(cfg.traffic.warmup)
-        last_ego = None
         for sid in scene_ids:
             sseed = seeds.scene_seed(cfg.seed, sid)
-            frames = []
-            ego_states = np.zeros((T, 4))
-            for t in range(T):
+            backend.begin_record()
+            for _ in range(T):
                 backend.step()
-                f = backend.read_state()
-                frames.append(f)
-                last_ego = f.ego if f.ego is not None else last_ego
-                ego_states[t] = last_ego if last_ego is not None else (0.0, 0.0, 0.0, 0.0)
+                backend.read_state()
+            batch = backend.end_record()
+            ego_states = fill_gaps(batch.ego)
             if ego:
-                pose = cam.mounted_pose(ego_states[:, :2], ego_states[:, 3], ego_states[:, 2], cfg.camera.mount)
+                pose = cam.mounted_pose(
+                    ego_states[:, :2], ego_states[:, 3], ego_states[:, 2], cfg.camera.mount
+                )
             else:
                 rng = np.random.default_rng(sseed)
                 pose = np.repeat(views[int(rng.integers(len(views)))][None], T, axis=0)
             scenes.append(
-                build_scene(sid, sseed, frames, backend.agents, pose, cfg, map_info, buildings, seeds.noise_seed(cfg.seed, sid))
+                build_scene(
+                    sid,
+                    sseed,
+                    batch,
+                    backend.agent_info,
+                    pose,
+                    cfg,
+                    map_info,
+                    buildings,
+                    seeds.noise_seed(cfg.seed, sid),
+                )
             )
     finally:
         backend.close()
     return scenes
+
+
+def fill_gaps(ego: np.ndarray) -> np.ndarray:
+    """Ego states (T, 4) with NaN rows (ego momentarily absent) held from the nearest valid row."""
+    ok = np.isfinite(ego).all(axis=1)
+    if ok.all() or not ok.any():
+        return np.nan_to_num(ego)
+    idx = np.where(ok, np.arange(len(ego)), -1)
+    idx = np.maximum.accumulate(idx)
+    first = np.flatnonzero(ok)[0]
+    idx[idx < 0] = first
+    return ego[idx]
 
 
 def load_map_info(map_dir: Path) -> tuple[MapInfo, BuildingIndex]:

@@ -105,32 +105,52 @@ class GeneratorConfig:
                 raise SimgenError(msg)
 
         need(self.n >= 1, f"--n must be at least 1 scene, got {self.n}")
-        need(self.backend in BACKENDS, f"unknown backend {self.backend!r}; use one of: {', '.join(BACKENDS)}")
+        need(
+            self.backend in BACKENDS,
+            f"unknown backend {self.backend!r}; use one of: {', '.join(BACKENDS)}",
+        )
         need(self.frames >= 2, f"--frames must be at least 2, got {self.frames}")
         need(self.fps > 0 and self.fps <= 100, f"--fps must be in (0, 100] Hz, got {self.fps}")
-        need(self.scenes_per_sim >= 1, f"scenes_per_sim must be at least 1, got {self.scenes_per_sim}")
+        need(
+            self.scenes_per_sim >= 1,
+            f"scenes_per_sim must be at least 1, got {self.scenes_per_sim}",
+        )
         m = self.map
         need(m.kind in MAP_KINDS, f"unknown map {m.kind!r}; use one of: {', '.join(MAP_KINDS)}")
         need(2 <= m.size <= 20, f"map size must be in [2, 20], got {m.size}")
         need(30 <= m.spacing <= 1000, f"map spacing must be in [30, 1000] m, got {m.spacing}")
         need(1 <= m.lanes <= 4, f"map lanes must be in [1, 4], got {m.lanes}")
         t = self.traffic
-        need(t.vehicle_rate >= 0 and t.pedestrian_rate >= 0, "traffic rates must be >= 0 per second")
+        need(
+            t.vehicle_rate >= 0 and t.pedestrian_rate >= 0, "traffic rates must be >= 0 per second"
+        )
         shares = t.truck_share + t.bus_share + t.bicycle_share
-        need(min(t.truck_share, t.bus_share, t.bicycle_share) >= 0 and shares <= 1,
-             "traffic shares must be >= 0 and add up to at most 1")
+        need(
+            min(t.truck_share, t.bus_share, t.bicycle_share) >= 0 and shares <= 1,
+            "traffic shares must be >= 0 and add up to at most 1",
+        )
         need(t.warmup >= 0, f"traffic warmup must be >= 0 s, got {t.warmup}")
         c = self.camera
         need(c.mode in CAMERA_MODES, f"unknown camera mode {c.mode!r}; use ego or static")
-        need(c.intrinsics in INTRINSICS_PRESETS,
-             f"unknown intrinsics {c.intrinsics!r}; use one of: {', '.join(INTRINSICS_PRESETS)}")
-        need(0 < c.near < c.far, f"camera near/far must satisfy 0 < near < far, got {c.near}, {c.far}")
-        need(0 <= c.max_occlusion <= 1, f"camera max_occlusion must be in [0, 1], got {c.max_occlusion}")
+        need(
+            c.intrinsics in INTRINSICS_PRESETS,
+            f"unknown intrinsics {c.intrinsics!r}; use one of: {', '.join(INTRINSICS_PRESETS)}",
+        )
+        need(
+            0 < c.near < c.far,
+            f"camera near/far must satisfy 0 < near < far, got {c.near}, {c.far}",
+        )
+        need(
+            0 <= c.max_occlusion <= 1,
+            f"camera max_occlusion must be in [0, 1], got {c.max_occlusion}",
+        )
         need(c.radius > 0, "camera radius must be > 0 m")
         b = self.buildings
         top = max(c.mount.height, c.static_height)
-        need(not b.enabled or b.min_height > top,
-             f"building min_height ({b.min_height} m) must exceed the camera height ({top} m)")
+        need(
+            not b.enabled or b.min_height > top,
+            f"building min_height ({b.min_height} m) must exceed the camera height ({top} m)",
+        )
         need(b.min_height <= b.max_height, "building min_height must be <= max_height")
         self.noise.resolved()
         return self

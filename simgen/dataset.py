@@ -168,15 +168,24 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
         for name, table in scene_tables(sc).items():
             parts[name].append(table)
     record: dict[str, Any] = {"chunk": chunk, "scene_ids": [sc.scene_id for sc in scenes], "files": {}}
-    for name in TABLES:
-        folder = Path(root) / name
-        folder.mkdir(parents=True, exist_ok=True)
-        final = folder / shard_name(chunk)
-        tmp = folder / f".{shard_name(chunk)}.tmp"
-        table = pa.concat_tables(parts[name])
-        pq.write_table(table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20)
-        os.replace(tmp, final)
-        record["files"][name] = {"path": f"{name}/{final.name}", "rows": table.num_rows, "sha256": sha256(final)}
+    # All three files are written under temporary names first and renamed only once all
+    # are complete, so a failure never leaves a half-written (or a lone) shard behind.
+    tmps: dict[str, Path] = {}
+    try:
+        for name in TABLES:
+            folder = Path(root) / name
+            folder.mkdir(parents=True, exist_ok=True)
+            tmps[name] = tmp = folder / f".{shard_name(chunk)}.tmp"
+            table = pa.concat_tables(parts[name])
+            pq.write_table(table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20)
+            record["files"][name] = {"path": f"{name}/{shard_name(chunk)}", "rows": table.num_rows,
+                                     "sha256": sha256(tmp)}
+    except BaseException:
+        for tmp in tmps.values():
+            tmp.unlink(missing_ok=True)
+        raise
+    for name, tmp in tmps.items():
+        os.replace(tmp, tmp.with_name(shard_name(chunk)))
     return record
 
 
@@ -193,7 +202,9 @@ def read_manifest(root: Path) -> dict[str, Any]:
     try:
         manifest = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
-        raise SimgenError(f"{path} is corrupt (not valid JSON); regenerate the dataset with --overwrite") from None
+        raise SimgenError(
+            f"{path} is corrupt (not valid JSON); delete {root} and generate it again, or use a new --out"
+        ) from None
     if manifest.get("format") != FORMAT:
         raise SimgenError(f"{path} is not an OST-Sim manifest; point at a folder made by simgen.generate")
     if manifest.get("format_version") != FORMAT_VERSION:

@@ -25,8 +25,15 @@ from simgen.errors import SimgenError, cli_errors
 from simgen.noise import parse_noise_spec
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one-line :class:`SimgenError`s (exit 2), not a usage dump."""
+
+    def error(self, message: str):
+        raise SimgenError(f"{message}; see `{self.prog} --help`")
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m simgen.generate",
         description="Simulate pedestrian and vehicle scenes with exact ground truth and write a dataset.",
     )
@@ -142,7 +149,8 @@ def clean_partial(out: Path, keep: set[int]) -> None:
             for f in folder.iterdir():
                 if f.name not in names:
                     f.unlink()
-    for f in out.glob(".tmp-*"):
+    # build_map's temporary folders live in maps/ (an interrupted map build leaves one).
+    for f in (*out.glob(".tmp-*"), *(out / "maps").glob(".tmp-*")):
         shutil.rmtree(f, ignore_errors=True)
 
 
@@ -196,8 +204,10 @@ def generate(cfg: GeneratorConfig, out: Path, workers: int = 1, resume: bool = F
     done = verified_chunks(out, manifest)
     clean_partial(out, done)
     build_map(cfg.map, cfg.buildings, cfg.seed, out / "maps" / _map_dir_name(cfg))
-    write_json_atomic(out / MANIFEST, manifest)
     todo = [c for c in range(cfg.n_chunks) if c not in done]
+    if todo:  # a resumed dataset whose shards were found bad is incomplete until repaired
+        manifest["complete"] = False
+    write_json_atomic(out / MANIFEST, manifest)
     cfg_dict = cfg.to_dict()
     bar = tqdm(total=cfg.n, initial=sum(len(cfg.chunk_scenes(c)) for c in done), unit="scene",
                disable=not progress, desc="simulating", file=sys.stderr)

@@ -88,8 +88,10 @@ def occlusion(
         nearer = (od < depth[ti, ai][:, None]) & (oi != ai[:, None])  # (M, W)
         with np.errstate(invalid="ignore"):
             inside = (
-                (su[:, :, None] >= ob[:, None, :, 0]) & (su[:, :, None] <= ob[:, None, :, 2])
-                & (sv[:, :, None] >= ob[:, None, :, 1]) & (sv[:, :, None] <= ob[:, None, :, 3])
+                (su[:, :, None] >= ob[:, None, :, 0])
+                & (su[:, :, None] <= ob[:, None, :, 2])
+                & (sv[:, :, None] >= ob[:, None, :, 1])
+                & (sv[:, :, None] <= ob[:, None, :, 3])
             )
         hidden |= (inside & nearer[:, None, :]).any(axis=2)
 
@@ -99,7 +101,9 @@ def occlusion(
         mid_v = sv[:, 4:5].repeat(3, axis=1)
         d = depth[ti, ai][:, None]
         Kinv = np.linalg.inv(K)
-        rays_cam = np.stack([cols, mid_v, np.ones_like(cols)], axis=-1) @ Kinv.T * d[..., None]  # (M,3,3)
+        rays_cam = (
+            np.stack([cols, mid_v, np.ones_like(cols)], axis=-1) @ Kinv.T * d[..., None]
+        )  # (M,3,3)
         R = extrinsic[ti, :, :3]
         t = extrinsic[ti, :, 3]
         centre = -np.einsum("mji,mj->mi", R, t)  # camera centre, world

@@ -13,7 +13,10 @@ from simgen.errors import SimgenError
 if TYPE_CHECKING:
     from simgen.backends.base import Backend
 
-BACKEND_MODULES = {"sumo": "simgen.backends.sumo:SumoBackend", "highway": "simgen.backends.highway:HighwayBackend"}
+BACKEND_MODULES = {
+    "sumo": "simgen.backends.sumo:SumoBackend",
+    "highway": "simgen.backends.highway:HighwayBackend",
+}
 
 
 def get_backend_class(name: str) -> type[Backend]:
@@ -23,6 +26,8 @@ def get_backend_class(name: str) -> type[Backend]:
     try:
         target = BACKEND_MODULES[name]
     except KeyError:
-        raise SimgenError(f"unknown backend {name!r}; use one of: {', '.join(BACKEND_MODULES)}") from None
+        raise SimgenError(
+            f"unknown backend {name!r}; use one of: {', '.join(BACKEND_MODULES)}"
+        ) from None
     module, _, attr = target.partition(":")
     return getattr(importlib.import_module(module), attr)

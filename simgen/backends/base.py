@@ -25,21 +25,26 @@ class AgentInfo:
 
 
 @dataclass
-class FrameState:
-    """Every agent present at one simulation step.
+class FrameBatch:
+    """``T`` consecutive frames of agent states, flattened to ``M`` rows.
 
-    ``codes`` (n,) int indexes the backend's ``agents`` table (one :class:`AgentInfo` per
-    agent ever seen); ``xy`` (n, 2) metres are the points the simulator reports, world
-    frame; ``heading`` (n,) radians from +x, counter-clockwise. ``ego`` is the
-    camera-carrying vehicle's footprint centre and heading (x, y, z, heading), or None when
-    there is none (static camera) or it is momentarily absent.
+    Row ``m`` is agent ``ids[agent[m]]`` at frame ``frame[m]``. ``xy`` (M, 2) metres are the
+    points the simulator reports (see :attr:`AgentInfo.offset`), world frame; ``heading``
+    (M,) radians from +x, counter-clockwise. ``ego`` (T, 4) is the camera-carrying vehicle's
+    footprint centre and heading (x, y, z, heading), NaN where there is none.
     """
 
-    time: float
-    codes: np.ndarray
+    time: np.ndarray
+    frame: np.ndarray
+    agent: np.ndarray
+    ids: list[str]
     xy: np.ndarray
     heading: np.ndarray
-    ego: tuple[float, float, float, float] | None
+    ego: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.time)
 
 
 @dataclass(frozen=True)
@@ -54,12 +59,17 @@ class Building:
 class Backend(Protocol):
     """One running simulation that steps at the frame rate."""
 
-    agents: list[AgentInfo]
-
     def start(self) -> None: ...
 
     def step(self) -> None: ...
 
-    def read_state(self) -> FrameState: ...
+    def read_state(self) -> None:
+        """Record the current step into the recording opened by :meth:`begin_record`."""
+
+    def begin_record(self) -> None: ...
+
+    def end_record(self) -> FrameBatch: ...
+
+    def agent_info(self, agent_id: str) -> AgentInfo: ...
 
     def close(self) -> None: ...

@@ -9,12 +9,14 @@ front-bumper (or a person's nose) to the centre of the footprint.
 
 from __future__ import annotations
 
+import itertools
+import math
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from simgen.backends.base import AgentInfo, FrameState
+from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.backends.sumo_map import _read_net, sumo_home
 from simgen.config import TrafficConfig
 from simgen.errors import SimgenError
@@ -44,14 +46,18 @@ def _vtypes_xml() -> str:
     rows.append(
         f'<vType id="ped" vClass="pedestrian" length="{PED[1]}" width="{PED[2]}" height="{PED[3]}"/>'
     )
-    rows.append('<vType id="egotype" vClass="passenger" length="4.6" width="1.8" height="1.5" maxSpeed="13.9"/>')
+    rows.append(
+        '<vType id="egotype" vClass="passenger" length="4.6" width="1.8" height="1.5" maxSpeed="13.9"/>'
+    )
     return "\n".join(rows)
 
 
 def _class_edges(net_file: Path) -> dict[str, list[str]]:
     """Normal edges usable by each class, sorted by id (for reproducible draws)."""
     net = _read_net(str(net_file))
-    out: dict[str, list[str]] = {c: [] for c in ("passenger", "truck", "bus", "bicycle", "pedestrian")}
+    out: dict[str, list[str]] = {
+        c: [] for c in ("passenger", "truck", "bus", "bicycle", "pedestrian")
+    }
     for edge in sorted(net.getEdges(withInternal=False), key=lambda e: e.getID()):
         if edge.getFunction() != "":
             continue
@@ -61,11 +67,17 @@ def _class_edges(net_file: Path) -> dict[str, list[str]]:
     return out
 
 
-def write_trips(path: Path, net_file: Path, traffic: TrafficConfig, duration: float, rng: np.random.Generator) -> None:
+def write_trips(
+    path: Path, net_file: Path, traffic: TrafficConfig, duration: float, rng: np.random.Generator
+) -> None:
     """Poisson vehicle and person departures over ``duration`` seconds into a route file."""
     edges = _class_edges(net_file)
-    rows = ['<routes>', _vtypes_xml()]
-    shares = {"truck": traffic.truck_share, "bus": traffic.bus_share, "bicycle": traffic.bicycle_share}
+    rows = ["<routes>", _vtypes_xml()]
+    shares = {
+        "truck": traffic.truck_share,
+        "bus": traffic.bus_share,
+        "bicycle": traffic.bicycle_share,
+    }
     shares["car"] = 1.0 - sum(shares.values())
     kinds = list(shares)
     probs = np.array([shares[k] for k in kinds])
@@ -112,7 +124,15 @@ class SumoBackend:
         ego: add an ego vehicle that drives for the whole run.
     """
 
-    def __init__(self, net_file: Path, traffic: TrafficConfig, dt: float, duration: float, seed: int, ego: bool = True):
+    def __init__(
+        self,
+        net_file: Path,
+        traffic: TrafficConfig,
+        dt: float,
+        duration: float,
+        seed: int,
+        ego: bool = True,
+    ):
         self.net_file = Path(net_file)
         self.traffic = traffic
         self.dt = dt
@@ -121,8 +141,9 @@ class SumoBackend:
         self.with_ego = ego
         self.rng = np.random.default_rng([self.seed, 0x5E0])
         self._tmp: tempfile.TemporaryDirectory | None = None
-        self.agents: list[AgentInfo] = []
+        self._rec: dict[str, list] | None = None
         self._codes: dict[str, int] = {}
+        self._id_list: list[str] = []
         self._ego_edges: list[str] = _class_edges(self.net_file)["passenger"]
         self._ego_route_len = 0
         self._ego_count = 0
@@ -143,18 +164,39 @@ class SumoBackend:
         trips = Path(self._tmp.name) / "trips.rou.xml"
         write_trips(trips, self.net_file, self.traffic, self.duration, self.rng)
         args = [
-            "sumo", "-n", str(self.net_file), "-r", str(trips),
-            "--step-length", f"{self.dt}", "--seed", str(self.seed % (2**31)),
-            "--no-step-log", "true", "--no-warnings", "true", "--ignore-route-errors", "true",
-            "--time-to-teleport", "90", "--pedestrian.striping.jamtime", "60",
-            "--collision.action", "warn", "--collision.check-junctions", "false",
-            "--log", str(Path(self._tmp.name) / "sumo.log"),
+            "sumo",
+            "-n",
+            str(self.net_file),
+            "-r",
+            str(trips),
+            "--step-length",
+            f"{self.dt}",
+            "--seed",
+            str(self.seed % (2**31)),
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--ignore-route-errors",
+            "true",
+            "--time-to-teleport",
+            "90",
+            "--pedestrian.striping.jamtime",
+            "60",
+            "--collision.action",
+            "warn",
+            "--collision.check-junctions",
+            "false",
+            "--log",
+            str(Path(self._tmp.name) / "sumo.log"),
         ]
         try:
             libsumo.start(args)
         except Exception as exc:  # libsumo raises its own exception types
             self._tmp.cleanup()
-            raise SimgenError(f"SUMO did not start ({exc}); check the network file {self.net_file}") from None
+            raise SimgenError(
+                f"SUMO did not start ({exc}); check the network file {self.net_file}"
+            ) from None
         _active = f"seed {self.seed}"
         self.libsumo = libsumo
         if self.with_ego:
@@ -221,20 +263,23 @@ class SumoBackend:
             if self.with_ego:
                 self._keep_ego_driving(self.libsumo.vehicle.getIDList())
 
-    def _info(self, aid: str) -> int:
-        code = len(self.agents)
-        kind = aid.rstrip("0123456789")
+    def agent_info(self, agent_id: str) -> AgentInfo:
+        """Type and size of an agent, from the vType its id was given in the trip file."""
+        kind = agent_id.rstrip("0123456789")
         if kind == "ped":
             typ, length, width, height = PED
         else:
             typ, _, length, width, height, _ = VTYPES.get(kind, VTYPES["car"])
-        self.agents.append(AgentInfo(aid, typ, length, width, height, offset=length / 2))
-        self._codes[aid] = code
-        return code
+        return AgentInfo(agent_id, typ, length, width, height, offset=length / 2)
 
-    def read_state(self) -> FrameState:
+    def begin_record(self) -> None:
+        self._rec = {"time": [], "count": [], "ids": [], "xy": [], "angle": [], "ego": []}
+
+    def read_state(self) -> None:
+        """Append the current step to the recording (positions and angles of every agent)."""
         ls = self.libsumo
         V, Pn = ls.vehicle, ls.person
+        rec = self._rec
         vids = V.getIDList()
         pids = Pn.getIDList()
         ego = None
@@ -244,26 +289,46 @@ class SumoBackend:
                 k = vids.index(EGO)
                 vids = vids[:k] + vids[k + 1 :]
                 ex, ey = V.getPosition(EGO)
-                eh = np.radians(90.0 - V.getAngle(EGO))
-                ego = (ex - EGO_OFFSET * np.cos(eh), ey - EGO_OFFSET * np.sin(eh), 0.0, float(eh))
+                eh = math.radians(90.0 - V.getAngle(EGO))
+                ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
+        xy, ang = rec["xy"], rec["angle"]
         getpos, getang = V.getPosition, V.getAngle
-        xy = [getpos(a) for a in vids]
-        ang = [getang(a) for a in vids]
+        xy += [getpos(a) for a in vids]
+        ang += [getang(a) for a in vids]
         getpos, getang = Pn.getPosition, Pn.getAngle
         xy += [getpos(a) for a in pids]
         ang += [getang(a) for a in pids]
-        codes_map = self._codes
-        ids = vids + pids
-        codes = [codes_map.get(a) for a in ids]
-        if None in codes:
-            codes = [c if c is not None else self._info(a) for a, c in zip(ids, codes, strict=True)]
-        n = len(ids)
-        return FrameState(
-            ls.simulation.getTime(),
-            np.asarray(codes, dtype=np.int64),
-            np.asarray(xy, dtype=np.float64).reshape(n, 2),
-            np.radians(90.0 - np.asarray(ang, dtype=np.float64)),
-            ego,
+        rec["ids"] += vids
+        rec["ids"] += pids
+        rec["count"].append(len(vids) + len(pids))
+        rec["time"].append(ls.simulation.getTime())
+        rec["ego"].append(ego or (math.nan,) * 4)
+
+    def end_record(self) -> FrameBatch:
+        rec = self._rec
+        self._rec = None
+        T = len(rec["time"])
+        ids = rec["ids"]
+        M = len(ids)
+        lookup = self._codes
+        try:
+            codes = np.fromiter(map(lookup.__getitem__, ids), np.int64, M)
+        except KeyError:
+            for a in ids:
+                if a not in lookup:
+                    lookup[a] = len(self._id_list)
+                    self._id_list.append(a)
+            codes = np.fromiter(map(lookup.__getitem__, ids), np.int64, M)
+        return FrameBatch(
+            time=np.asarray(rec["time"], dtype=np.float64),
+            frame=np.repeat(np.arange(T), rec["count"]),
+            agent=codes,
+            ids=self._id_list,
+            xy=np.fromiter(itertools.chain.from_iterable(rec["xy"]), np.float64, 2 * M).reshape(
+                M, 2
+            ),
+            heading=np.radians(90.0 - np.asarray(rec["angle"], dtype=np.float64)),
+            ego=np.asarray(rec["ego"], dtype=np.float64).reshape(T, 4),
         )
 
     def lonlat(self, x: float, y: float) -> tuple[float, float]:

@@ -32,7 +32,9 @@ def sumo_home() -> Path:
     try:
         import sumo
     except ImportError:
-        raise SimgenError("SUMO is not installed; run `make install` (pip install eclipse-sumo)") from None
+        raise SimgenError(
+            "SUMO is not installed; run `make install` (pip install eclipse-sumo)"
+        ) from None
     home = Path(sumo.SUMO_HOME)
     os.environ["SUMO_HOME"] = str(home)
     proj = home / "data" / "proj"
@@ -57,7 +59,9 @@ def _run(cmd: list[str], what: str) -> None:
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     except (OSError, subprocess.TimeoutExpired) as exc:
-        raise SimgenError(f"{what} could not run ({exc}); reinstall SUMO with `make install`") from None
+        raise SimgenError(
+            f"{what} could not run ({exc}); reinstall SUMO with `make install`"
+        ) from None
     if out.returncode != 0:
         last = (out.stderr.strip().splitlines() or ["no message"])[-1]
         raise SimgenError(f"{what} failed: {last}; check the map options (--map, size, spacing)")
@@ -65,24 +69,51 @@ def _run(cmd: list[str], what: str) -> None:
 
 def _netgenerate_args(cfg: MapConfig, seed: int) -> list[str]:
     common = [
-        "--default.lanenumber", str(cfg.lanes),
-        "--sidewalks.guess", "true", "--crossings.guess", "true", "--walkingareas", "true",
-        "--tls.guess", "true", "--no-turnarounds", "true", "--seed", str(seed),
-        "--junctions.corner-detail", "5",
+        "--default.lanenumber",
+        str(cfg.lanes),
+        "--sidewalks.guess",
+        "true",
+        "--crossings.guess",
+        "true",
+        "--walkingareas",
+        "true",
+        "--tls.guess",
+        "true",
+        "--no-turnarounds",
+        "true",
+        "--seed",
+        str(seed),
+        "--junctions.corner-detail",
+        "5",
     ]
     if cfg.kind == "grid":
         kind = ["--grid", "--grid.number", str(cfg.size), "--grid.length", str(cfg.spacing)]
     elif cfg.kind == "spider":
         kind = [
-            "--spider", "--spider.arm-number", str(max(cfg.size, 3)),
-            "--spider.circle-number", "3", "--spider.space-radius", str(cfg.spacing),
-            "--spider.omit-center", "true",
+            "--spider",
+            "--spider.arm-number",
+            str(max(cfg.size, 3)),
+            "--spider.circle-number",
+            "3",
+            "--spider.space-radius",
+            str(cfg.spacing),
+            "--spider.omit-center",
+            "true",
         ]
     elif cfg.kind == "rand":
         kind = [
-            "--rand", "--rand.iterations", str(10 * cfg.size), "--rand.bidi-probability", "1",
-            "--rand.min-distance", str(0.6 * cfg.spacing), "--rand.max-distance", str(1.4 * cfg.spacing),
-            "--rand.min-angle", "60", "--rand.grid",
+            "--rand",
+            "--rand.iterations",
+            str(10 * cfg.size),
+            "--rand.bidi-probability",
+            "1",
+            "--rand.min-distance",
+            str(0.6 * cfg.spacing),
+            "--rand.max-distance",
+            str(1.4 * cfg.spacing),
+            "--rand.min-angle",
+            "60",
+            "--rand.grid",
         ]
     else:
         raise SimgenError(f"unknown map {cfg.kind!r}; use grid, spider or rand")
@@ -100,10 +131,22 @@ def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Pat
     try:
         raw = tmp / "raw.net.xml"
         net = tmp / "net.net.xml"
-        _run([str(home / "bin" / "netgenerate"), *_netgenerate_args(cfg, seed), "-o", str(raw)], "netgenerate")
         _run(
-            [str(home / "bin" / "netconvert"), "-s", str(raw), "--proj", proj_string(cfg),
-             "--offset.disable-normalization", "true", "-o", str(net)],
+            [str(home / "bin" / "netgenerate"), *_netgenerate_args(cfg, seed), "-o", str(raw)],
+            "netgenerate",
+        )
+        _run(
+            [
+                str(home / "bin" / "netconvert"),
+                "-s",
+                str(raw),
+                "--proj",
+                proj_string(cfg),
+                "--offset.disable-normalization",
+                "true",
+                "-o",
+                str(net),
+            ],
             "netconvert",
         )
         raw.unlink()
@@ -115,7 +158,8 @@ def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Pat
             "lat0": cfg.lat0,
             "lon0": cfg.lon0,
             "buildings": [
-                {"id": b.id, "height": round(b.height, 3), "shape": np.round(b.shape, 3).tolist()} for b in blds
+                {"id": b.id, "height": round(b.height, 3), "shape": np.round(b.shape, 3).tolist()}
+                for b in blds
             ],
         }
         (tmp / "map.json").write_text(json.dumps(meta))
@@ -204,4 +248,7 @@ def write_polygons(path: Path, buildings: list[Building]) -> None:
 
 def load_buildings(map_dir: Path) -> list[Building]:
     meta = json.loads((Path(map_dir) / "map.json").read_text())
-    return [Building(b["id"], float(b["height"]), np.asarray(b["shape"], dtype=np.float64)) for b in meta["buildings"]]
+    return [
+        Building(b["id"], float(b["height"]), np.asarray(b["shape"], dtype=np.float64))
+        for b in meta["buildings"]
+    ]

@@ -1,0 +1,159 @@
+"""Generator speed against raw libsumo stepping, end-to-end throughput, and peak memory.
+
+Prints three figures:
+
+1. ratio: the generator's time for a set of chunks (simulate, project, occlusion, noise,
+   write Parquet) divided by raw libsumo stepping of the same simulations (same seeds,
+   same trips, same warm-up and frames, reading every agent's position with getters).
+   Goal: <= 1.5.
+2. end-to-end: ``python -m simgen.generate --n N --workers W`` wall time and scenes/s.
+   Goal: 1000 scenes of 200 frames in under 60 s with 2 workers.
+3. peak memory (max RSS of the generator's processes) for two values of ``--n``:
+   it should not grow with ``--n``.
+
+Usage::
+
+    python bench/bench_generate.py                 # all three, defaults as in the goals
+    python bench/bench_generate.py --skip-full     # only the ratio and memory parts
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from simgen import seeds
+from simgen.backends.sumo import SumoBackend
+from simgen.backends.sumo_map import build_map, map_name
+from simgen.chunk import load_map_info, run_chunk
+from simgen.config import GeneratorConfig
+from simgen.dataset import write_shard
+
+
+def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
+    """Seconds to step the chunk's simulation reading every position with getters."""
+    n_scenes = len(cfg.chunk_scenes(chunk))
+    duration = cfg.traffic.warmup + n_scenes * cfg.frames * cfg.dt + 10.0
+    backend = SumoBackend(
+        net, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=True
+    )
+    backend.start()
+    import libsumo as ls
+
+    V, Pn = ls.vehicle, ls.person
+    t0 = time.perf_counter()
+    try:
+        backend.warm_up(cfg.traffic.warmup)
+        for _ in range(n_scenes * cfg.frames):
+            ls.simulationStep()
+            for v in V.getIDList():
+                V.getPosition(v)
+            for p in Pn.getIDList():
+                Pn.getPosition(p)
+        return time.perf_counter() - t0
+    finally:
+        backend.close()
+
+
+def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> float:
+    info, buildings = load_map_info(map_dir)
+    t0 = time.perf_counter()
+    scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
+    write_shard(out, chunk, scenes)
+    return time.perf_counter() - t0
+
+
+def ratio_part(n: int, repeats: int) -> None:
+    cfg = GeneratorConfig(n=n).validate()
+    with tempfile.TemporaryDirectory() as tmp:
+        map_dir = build_map(
+            cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
+        )
+        net = map_dir / "net.net.xml"
+        raw = gen = 0.0
+        for chunk in range(cfg.n_chunks):
+            # Best of `repeats` for each, interleaved, to damp machine noise.
+            raw += min(raw_stepping(cfg, chunk, net) for _ in range(repeats))
+            gen += min(generator(cfg, chunk, map_dir, Path(tmp) / "ds") for _ in range(repeats))
+    print(f"[ratio] {n} scenes x {cfg.frames} frames, one process, best of {repeats}")
+    print(f"  raw libsumo stepping + position getters: {raw:7.2f} s  ({n / raw:6.1f} scenes/s)")
+    print(f"  generator (simulate + label + write):    {gen:7.2f} s  ({n / gen:6.1f} scenes/s)")
+    print(f"  ratio generator / raw:                   {gen / raw:7.2f}  (goal <= 1.5)")
+
+
+def run_cli(args: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MiB) of a generate run in a fresh process."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "simgen.generate", *args, "--quiet"], capture_output=True, text=True
+    )
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f"generate failed: {proc.stderr.strip()}")
+    # RUSAGE_CHILDREN holds the largest RSS among waited-for descendants (the workers too).
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    return wall, peak
+
+
+def full_part(n: int, workers: int) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        wall, _ = run_cli(["--n", str(n), "--workers", str(workers), "--out", f"{tmp}/ds"])
+    print(
+        f"[end-to-end] --n {n} --workers {workers}: {wall:.1f} s wall, {n / wall:.1f} scenes/s (goal: 1000 in < 60 s)"
+    )
+
+
+def memory_part(ns: list[int]) -> None:
+    print("[memory] peak RSS of the generator by --n (workers 1, 100 frames a scene):")
+    for n in ns:
+        # Each measurement in its own interpreter, so RUSAGE_CHILDREN starts from zero.
+        code = (
+            "import sys; sys.argv=['x']; from bench.bench_generate import run_cli; import tempfile\n"
+            f"d=tempfile.mkdtemp(); w,p=run_cli(['--n','{n}','--frames','100','--out',d+'/ds']); print(f'{{w:.1f}} {{p:.0f}}')"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parents[1],
+        )
+        if out.returncode != 0:
+            raise SystemExit(out.stderr)
+        wall, peak = out.stdout.split()
+        print(f"  --n {n:5d}: peak {peak} MiB, {wall} s")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--ratio-n", type=int, default=100, help="scenes for the ratio part (default 100)"
+    )
+    p.add_argument(
+        "--repeats", type=int, default=2, help="repeats per chunk in the ratio part (default 2)"
+    )
+    p.add_argument(
+        "--n", type=int, default=1000, help="scenes for the end-to-end part (default 1000)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=2, help="workers for the end-to-end part (default 2)"
+    )
+    p.add_argument(
+        "--memory-n", type=int, nargs="+", default=[100, 400], help="--n values for the memory part"
+    )
+    p.add_argument("--skip-full", action="store_true", help="skip the end-to-end part")
+    a = p.parse_args()
+    ratio_part(a.ratio_n, a.repeats)
+    if not a.skip_full:
+        full_part(a.n, a.workers)
+    memory_part(a.memory_n)
+
+
+if __name__ == "__main__":
+    main()

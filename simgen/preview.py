@@ -1,0 +1,441 @@
+"""``python -m simgen.preview``: draw one scene of a dataset as a PNG, for a quick look.
+
+Left panel, bird's-eye view (world frame, metres): roads and sidewalks from the dataset's
+SUMO network, building footprints, the camera's path and field-of-view wedge (out to the
+``camera.far`` depth) at frame ``F``, agents at ``F`` as oriented boxes coloured in-sight or
+out-of-sight, each agent's exact track (solid) and noisy GPS track (dotted, valid fixes only).
+
+Right panel, the camera image at frame ``F`` (pixels, origin top-left, v down): the ground
+outline of roads and the silhouettes of buildings for context, visible agents' ``box2d``
+(solid, labelled), hidden agents' exact projections (``center2d`` and ``box2d``, dashed),
+and the visual tracks of the visible agents over the scene.
+
+Examples::
+
+    python -m simgen.preview data/sim --scene 0 --out scene.png --frame 100
+    python -m simgen.preview --noise-figure --out docs/noise.png [DATASET]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simgen.errors import SimgenError, cli_errors
+from simgen.scene import Scene
+
+C_IN, C_OUT, C_ABSENT = "#1b9e77", "#d95f02", "#8c8c8c"  # in-sight, out-of-sight, not present
+C_CAM, C_DRIVE, C_WALK, C_BLD = "#3b4cc0", "#9a9ca1", "#dcd8cf", "#c9b79c"
+C_BG = "#f7f6f2"
+FIG_SIZE, DPI = (18.0, 8.0), 100  # inches -> a 1800 x 800 px PNG
+
+
+@dataclass
+class MapLayers:
+    """Ground geometry, world frame metres: lists of (K, 2) polygons and polylines."""
+
+    drive: list[np.ndarray]  # driving lanes and junction areas, filled
+    walk: list[np.ndarray]  # sidewalks, crossings, walking areas, filled
+    marks: list[np.ndarray]  # centre lines of normal driving lanes
+    buildings: list[tuple[np.ndarray, float]]  # footprint (K, 2), height
+
+
+# -- inputs --------------------------------------------------------------------------
+def find_map_dir(root: Path, map_name: str, seed: int | None) -> Path:
+    """The scene's map folder: ``maps/<map>-s<seed>``, else the one folder named ``<map>*``."""
+    maps = root / "maps"
+    if seed is not None and (maps / f"{map_name}-s{seed}" / "net.net.xml").is_file():
+        return maps / f"{map_name}-s{seed}"
+    found = sorted(p for p in maps.glob(f"{map_name}*") if (p / "net.net.xml").is_file())
+    if len(found) == 1:
+        return found[0]
+    names = ", ".join(p.name for p in found)
+    what = f"{len(found)} folders ({names})" if found else "no folder"
+    raise SimgenError(
+        f"{maps} has {what} for map {map_name!r}; regenerate the dataset with "
+        "`python -m simgen.generate --overwrite` so that it carries its map"
+    )
+
+
+@lru_cache(maxsize=4)
+def load_map(map_dir: Path) -> MapLayers:
+    """Read ``net.net.xml`` (sumolib) and ``map.json`` (buildings) into drawable layers."""
+    import json
+
+    import shapely
+    import sumolib
+
+    try:
+        net = sumolib.net.readNet(str(map_dir / "net.net.xml"), withInternal=True,
+                                  withPedestrianConnections=True)
+        meta = json.loads((map_dir / "map.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise SimgenError(
+            f"the map in {map_dir} cannot be read ({exc}); regenerate the dataset with --overwrite"
+        ) from None
+    drive: list[np.ndarray] = []
+    walk: list[np.ndarray] = []
+    marks: list[np.ndarray] = []
+    for node in net.getNodes():
+        if len(node.getShape()) >= 3:
+            drive.append(np.asarray(node.getShape())[:, :2])
+    for edge in net.getEdges(withInternal=True):
+        fn = edge.getFunction()
+        for lane in edge.getLanes():
+            shape = np.asarray(lane.getShape())[:, :2]
+            walk_only = lane.allows("pedestrian") and not lane.allows("passenger")
+            if fn == "walkingarea":
+                if len(shape) >= 3:
+                    walk.append(shape)
+                continue
+            if len(shape) < 2:
+                continue
+            poly = shapely.LineString(shape).buffer(lane.getWidth() / 2, cap_style="flat")
+            if poly.is_empty or poly.geom_type != "Polygon":
+                continue
+            layer = walk if walk_only or fn == "crossing" else drive
+            layer.append(np.asarray(poly.exterior.coords))
+            if fn == "" and not walk_only:
+                marks.append(shape)
+    buildings = [(np.asarray(b["shape"], dtype=float), float(b["height"]))
+                 for b in meta.get("buildings", [])]
+    return MapLayers(drive, walk, marks, buildings)
+
+
+# -- geometry --------------------------------------------------------------------------
+def frustum_xy(K: np.ndarray, extrinsic: np.ndarray, width: int, far: float) -> np.ndarray:
+    """The field-of-view wedge on the ground: (3, 2) camera, left and right corner at depth ``far``.
+
+    The corners are the image's left and right edges on the principal row, back-projected
+    with ``K`` and the world-to-camera ``[R | t]`` (3, 4) to camera-frame depth ``far``.
+    """
+    R, t = extrinsic[:, :3], extrinsic[:, 3]
+    centre = -R.T @ t
+    pix = np.array([[0.0, K[1, 2], 1.0], [float(width), K[1, 2], 1.0]])
+    rays = far * (np.linalg.inv(K) @ pix.T)  # camera frame, z = far
+    corners = centre[:, None] + R.T @ rays
+    return np.vstack([centre[:2], corners[:2].T])
+
+
+def project_points(P: np.ndarray, extrinsic: np.ndarray, xyz: np.ndarray,
+                   near: float) -> np.ndarray:
+    """Project world points (K, 3) with ``P`` (3, 4); NaN where camera depth <= ``near``."""
+    hom = xyz @ P[:, :3].T + P[:, 3]
+    depth = xyz @ extrinsic[2, :3] + extrinsic[2, 3]
+    return hom[:, :2] / np.where(depth > near, depth, np.nan)[:, None]
+
+
+def building_silhouettes(P: np.ndarray, extrinsic: np.ndarray, layers: MapLayers, near: float,
+                         reach: float) -> list[np.ndarray]:
+    """Image outlines of buildings in front of the camera (hulls of projected prisms), far first.
+
+    Each footprint is first cut to the half-plane where both its ground and roof points have
+    camera depth > ``near`` (so the projection is exact for convex footprints).
+    """
+    import shapely
+
+    R, t = extrinsic[:, :3], extrinsic[:, 3]
+    centre = -R.T @ t
+    norm = max(float(np.linalg.norm(R[2, :2])), 1e-9)
+    fwd = R[2, :2] / norm
+    side = reach * np.array([-fwd[1], fwd[0]])
+    out = []
+    for shape, height in layers.buildings:
+        worst = max(R[2, 2] * centre[2], -R[2, 2] * (height - centre[2]))  # depth lost to z
+        a = centre[:2] + (near + 0.05 + worst) / norm * fwd
+        b = centre[:2] + reach * fwd
+        part = shapely.Polygon(shape).intersection(
+            shapely.Polygon([a + side, a - side, b - side, b + side]))
+        for piece in getattr(part, "geoms", [part]):
+            if piece.geom_type != "Polygon" or piece.area < 0.5:
+                continue
+            xy = np.asarray(piece.exterior.coords)[:-1]
+            prism = np.c_[np.vstack([xy, xy]), np.repeat([0.0, height], len(xy))]
+            hull = shapely.MultiPoint(project_points(P, extrinsic, prism, near)).convex_hull
+            if hull.geom_type == "Polygon":
+                dist = float(np.linalg.norm(xy.mean(axis=0) - centre[:2]))
+                out.append((dist, np.asarray(hull.exterior.coords)))
+    return [hull for _, hull in sorted(out, key=lambda d: -d[0])]
+
+
+# -- drawing ---------------------------------------------------------------------------
+def _status(scene: Scene, f: int) -> np.ndarray:
+    """(N,) 0 = in-sight, 1 = out-of-sight, 2 = not present at frame ``f``."""
+    return np.where(~scene.present[f], 2, np.where(scene.visible[f], 0, 1))
+
+
+def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, far: float,
+                  radius: float) -> None:
+    """The left panel: map, camera and frustum, agents at ``f``, exact and GPS tracks."""
+    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.patches import Polygon
+
+    from simgen.camera import box_corners
+
+    ax.set_facecolor(C_BG)
+    ax.add_collection(PolyCollection(layers.drive, facecolors=C_DRIVE, edgecolors="none", zorder=1))
+    ax.add_collection(PolyCollection(layers.walk, facecolors=C_WALK, edgecolors="none", zorder=1.5))
+    ax.add_collection(LineCollection(layers.marks, colors="white", linewidths=0.6,
+                                     linestyles=(0, (4, 4)), alpha=0.7, zorder=1.6))
+    ax.add_collection(PolyCollection([b for b, _ in layers.buildings], facecolors=C_BLD,
+                                     edgecolors="#8f7d64", linewidths=0.6, zorder=2))
+    wedge = frustum_xy(scene.K, scene.extrinsic[f], scene.image_size[0], far)
+    ax.add_patch(Polygon(wedge, closed=True, facecolor=C_CAM, alpha=0.12, edgecolor=C_CAM,
+                         linewidth=1.0, linestyle="--", zorder=2.5))
+    path = scene.ego_pose[:, :2]
+    ax.plot(path[:, 0], path[:, 1], color=C_CAM, lw=2.2, alpha=0.6, zorder=3)
+    ax.plot(*path[0], marker="s", ms=5, color=C_CAM, alpha=0.8, zorder=3)
+    ax.plot(*path[f], marker="o", ms=9, color=C_CAM, mec="white", mew=1.5, zorder=6)
+    status = _status(scene, f)
+    colours = np.array([C_IN, C_OUT, C_ABSENT])[status]
+    for i in range(scene.n_agents):
+        ax.plot(scene.pos[:, i, 0], scene.pos[:, i, 1], color=colours[i], lw=1.2, alpha=0.85,
+                zorder=3.5)
+        gps = np.where(scene.gps_valid[:, i, None], scene.gps[:, i], np.nan)
+        ax.plot(gps[:, 0], gps[:, 1], color=colours[i], lw=0.8, ls=":", marker=".", ms=2.5,
+                alpha=0.75, zorder=3.4)
+    here = np.flatnonzero(status < 2)
+    if len(here):
+        corners = box_corners(scene.pos[f, here], scene.heading[f, here], scene.size[here])
+        corners = corners[:, :4, :2]  # ground corners
+        ax.add_collection(PolyCollection(list(corners), facecolors=colours[here], alpha=0.9,
+                                         edgecolors="black", linewidths=0.7, zorder=5))
+        front = corners[:, :2].mean(axis=1)  # corners 0, 1 are the front ones
+        ax.add_collection(LineCollection(np.stack([scene.pos[f, here, :2], front], axis=1),
+                                         colors="black", linewidths=0.7, zorder=5.1))
+        small = here[scene.size[here, 0] < 2.5]  # pedestrians, bicycles: a dot to find them by
+        ax.scatter(scene.pos[f, small, 0], scene.pos[f, small, 1], s=16, c=colours[small],
+                   edgecolors="black", linewidths=0.6, zorder=5.2)
+    lo = np.minimum(path[f] - radius, np.nanmin(path, axis=0) - 15.0)
+    hi = np.maximum(path[f] + radius, np.nanmax(path, axis=0) + 15.0)
+    mid, half = (lo + hi) / 2, float((hi - lo).max() / 2)
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title("bird's-eye view (world frame)", fontsize=11)
+
+
+def draw_image(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, far: float) -> None:
+    """The right panel: the camera's W x H image plane at frame ``f``."""
+    import shapely
+    from matplotlib.patches import Polygon, Rectangle
+
+    W, H = scene.image_size
+    P, E = scene.P[f], scene.extrinsic[f]
+    m = 0.06 * W
+    ax.set_facecolor("#e3e3e3")
+    ax.add_patch(Rectangle((0, 0), W, H, facecolor="#eef3f8", edgecolor="none", zorder=0.5))
+    clip = Rectangle((0, 0), W, H, transform=ax.transData)
+    yaw = scene.ego_pose[f, 3]
+    dirs = np.array([[np.cos(yaw + a), np.sin(yaw + a), 0.0] for a in (-0.6, 0.6)])
+    hz = dirs @ P[:, :3].T
+    if (hz[:, 2] > 0).all():  # the horizon: vanishing points of horizontal directions
+        uv = hz[:, :2] / hz[:, 2:]
+        slope = (uv[1, 1] - uv[0, 1]) / (uv[1, 0] - uv[0, 0])
+        v0 = uv[0, 1] + slope * (0 - uv[0, 0])
+        ground = Polygon([(0, v0), (W, v0 + slope * W), (W, H), (0, H)], facecolor="#f3f1ec",
+                         edgecolor="#b5b5b5", lw=0.8, zorder=0.6)
+        ax.add_patch(ground)
+        ground.set_clip_path(clip)
+    for poly in layers.drive:  # road outlines on the ground, densified so they bend right
+        line = np.asarray(shapely.segmentize(shapely.LineString(poly), 2.0).coords)
+        if np.linalg.norm(line.mean(axis=0) - scene.ego_pose[f, :2]) > 2 * far:
+            continue
+        uv = project_points(P, E, np.c_[line, np.zeros(len(line))], near)
+        (line,) = ax.plot(uv[:, 0], uv[:, 1], color="#c4c4c4", lw=0.6, zorder=0.7)
+        line.set_clip_path(clip)
+    for hull in building_silhouettes(P, E, layers, near, 2 * far):
+        ax.add_patch(Polygon(hull, facecolor="#e6dccb", edgecolor="#a08c6e", lw=0.6, zorder=0.8))
+        ax.patches[-1].set_clip_path(clip)
+    status = _status(scene, f)
+    for i in np.flatnonzero(status == 0):
+        track = scene.center2d[:, i]
+        ax.plot(track[:, 0], track[:, 1], color=C_IN, lw=1.0, alpha=0.35, zorder=2)
+    for i in np.flatnonzero(status == 1):
+        u, v = scene.center2d[f, i]
+        box = scene.box2d[f, i]
+        if np.isfinite(box).all():
+            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False,
+                                   edgecolor=C_OUT, lw=1.0, ls="--", alpha=0.8, zorder=3))
+        if np.isfinite(u):
+            ax.plot(u, v, marker="x", ms=6, mew=1.5, color=C_OUT, zorder=3.5)
+    for i in np.flatnonzero(status == 0):
+        x1, y1, x2, y2 = scene.box2d[f, i]
+        ax.add_patch(Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, edgecolor=C_IN, lw=1.8,
+                               zorder=4))
+        ax.plot(*scene.center2d[f, i], marker="o", ms=3, color=C_IN, zorder=4)
+        ax.text(max(x1, 0), max(y1, 0) - 6, str(scene.agent_type[i]), fontsize=7, color="white",
+                va="bottom", ha="left", zorder=4.5, clip_on=True,
+                bbox={"boxstyle": "square,pad=0.15", "facecolor": C_IN, "edgecolor": "none"})
+    ax.add_patch(Rectangle((0, 0), W, H, fill=False, edgecolor="black", lw=1.2, zorder=6))
+    ax.set_xlim(-m, W + m)
+    ax.set_ylim(H + m, -m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(f"camera image plane, {W} x {H} px", fontsize=11)
+
+
+def legend_handles() -> list[Any]:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    return [
+        Patch(color=C_DRIVE, label="driving lane / junction"),
+        Patch(color=C_WALK, label="sidewalk / crossing"),
+        Patch(facecolor=C_BLD, edgecolor="#8f7d64", label="building"),
+        Patch(facecolor=C_CAM, alpha=0.25, edgecolor=C_CAM, ls="--", label="camera field of view"),
+        Line2D([], [], color=C_CAM, lw=2.2, alpha=0.6, marker="o", ms=7,
+               label="camera path (square: start), pose"),
+        Patch(facecolor=C_IN, edgecolor="black", label="agent in sight"),
+        Patch(facecolor=C_OUT, edgecolor="black", label="agent out of sight"),
+        Line2D([], [], color="black", lw=1.2, label="exact track"),
+        Line2D([], [], color="black", lw=0.8, ls=":", marker=".", ms=4,
+               label="GPS track (valid fixes)"),
+        Line2D([], [], color=C_ABSENT, lw=1.2, label="track, agent absent at this frame"),
+        Patch(fill=False, edgecolor=C_IN, lw=1.8, label="image: box2d in sight"),
+        Patch(fill=False, edgecolor=C_OUT, ls="--", label="image: exact box2d out of sight"),
+        Line2D([], [], color=C_OUT, ls="", marker="x", mew=1.5,
+               label="image: center2d out of sight"),
+        Line2D([], [], color=C_IN, lw=1.0, alpha=0.4, label="image: visual track (in sight)"),
+    ]
+
+
+def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out: Path,
+           mode: str = "") -> None:
+    """Draw ``scene`` at frame ``f`` and write the PNG to ``out`` atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    far, near = float(cam_cfg.get("far", 60.0)), float(cam_cfg.get("near", 0.5))
+    radius = float(cam_cfg.get("radius", 70.0))
+    fig = plt.figure(figsize=FIG_SIZE, dpi=DPI)
+    left = fig.add_axes((0.045, 0.08, 0.39, 0.82))
+    right = fig.add_axes((0.49, 0.30, 0.50, 0.60))
+    draw_birdseye(left, scene, f, layers, far, radius)
+    draw_image(right, scene, f, layers, near, far)
+    status = _status(scene, f)
+    cam = f", {mode} camera" if mode else ""
+    fig.suptitle(
+        f"scene {scene.scene_id}  |  map {scene.map}  |  backend {scene.backend}{cam}  |  "
+        f"frame {f}/{scene.n_frames - 1} (t = {scene.time[f]:.1f} s)  |  "
+        f"{int((status == 0).sum())} in sight, {int((status == 1).sum())} out of sight",
+        fontsize=13, y=0.975,
+    )
+    fig.legend(handles=legend_handles(), loc="lower left", bbox_to_anchor=(0.49, 0.01), ncol=3,
+               fontsize=9, frameon=False, handlelength=2.4, columnspacing=1.6)
+    tmp = ""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=DPI)
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise SimgenError(
+            f"cannot write --out {out} ({exc.strerror}); choose a writable path"
+        ) from None
+    finally:
+        plt.close(fig)
+        if tmp and os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+# -- command line ------------------------------------------------------------------------
+def check_out(out: Path) -> None:
+    """Fail early, before any drawing, if ``out`` cannot become a PNG file."""
+    if out.suffix.lower() != ".png":
+        raise SimgenError(f"--out {out} must end in .png; pass e.g. --out scene.png")
+    if out.is_dir():
+        raise SimgenError(f"--out {out} is a folder; pass a file path such as {out / 'scene.png'}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SimgenError(
+            f"cannot create the folder of --out {out} ({exc.strerror}); choose a writable path"
+        ) from None
+    if not os.access(out.parent, os.W_OK):
+        raise SimgenError(f"cannot write to the folder of --out {out}; choose a writable path")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m simgen.preview",
+        description="Draw one scene of a dataset (bird's-eye view and camera image) as a PNG.",
+    )
+    p.add_argument("dataset", nargs="?", type=Path, help="dataset folder made by simgen.generate")
+    p.add_argument("--scene", type=int, default=0,
+                   help="scene index in the dataset, 0-based (default 0)")
+    p.add_argument("--frame", type=int, default=None,
+                   help="frame shown, 0-based (default: the middle frame)")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write, about 1800 x 800 px")
+    p.add_argument("--noise-figure", action="store_true",
+                   help="instead, draw the noise-model figure (DATASET optional) to --out")
+    return p.parse_args(argv)
+
+
+def noise_figure(out: Path, dataset: Path | None) -> None:
+    try:
+        from simgen.noise_figure import plot_noise_types
+    except ModuleNotFoundError as exc:
+        if exc.name != "simgen.noise_figure":
+            raise
+        raise SimgenError("simgen.noise_figure is missing from this install, so --noise-figure "
+                          "cannot run; update simgen") from None
+    plot_noise_types(out, seed=0, dataset=None if dataset is None else str(dataset))
+
+
+def preview(dataset: Path, scene_index: int, out: Path, frame: int | None = None) -> Path:
+    """Draw scene ``scene_index`` of ``dataset`` at ``frame`` (default the middle) into ``out``."""
+    from simgen.dataset import Dataset
+
+    if not dataset.is_dir():
+        raise SimgenError(f"dataset folder {dataset} does not exist; "
+                          "pass a folder made by `python -m simgen.generate`")
+    ds = Dataset(dataset)
+    if not 0 <= scene_index < len(ds):
+        raise SimgenError(f"--scene {scene_index} is out of range: {dataset} has {len(ds)} scenes, "
+                          f"pass 0 to {len(ds) - 1}")
+    check_out(out)
+    scene = ds[scene_index]
+    T = scene.n_frames
+    f = T // 2 if frame is None else frame
+    if not 0 <= f < T:
+        raise SimgenError(f"--frame {f} is out of range: scene {scene.scene_id} has {T} frames, "
+                          f"pass 0 to {T - 1}")
+    cfg = ds.manifest.get("config", {})
+    seed = ds.manifest.get("seed", cfg.get("seed"))
+    layers = load_map(find_map_dir(dataset, scene.map, seed))
+    cam_cfg = cfg.get("camera", {})
+    render(scene, f, layers, cam_cfg, out, mode=str(cam_cfg.get("mode", "")))
+    return out
+
+
+@cli_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.noise_figure:
+        check_out(args.out)
+        noise_figure(args.out, args.dataset)
+    else:
+        if args.dataset is None:
+            raise SimgenError("no DATASET given; pass a dataset folder, "
+                              "e.g. `python -m simgen.preview data/sim --out scene.png`")
+        preview(args.dataset, args.scene, args.out, args.frame)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

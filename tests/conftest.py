@@ -1,0 +1,114 @@
+"""Shared fixtures: a tiny generated dataset and helpers to run and compare generator runs.
+
+``tiny_dataset`` is made once per session; treat it as read-only (copy it with
+``shutil.copytree`` before changing anything in it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# The flags of ``tiny_dataset`` (add ``--out``); 4 scenes in 2 chunks.
+TINY_FLAGS = ["--n", "4", "--frames", "30", "--scenes-per-sim", "2", "--warmup", "60", "--seed", "3", "--quiet"]
+
+SORT_KEYS = {"scenes": ["scene_id"], "frames": ["scene_id", "frame"], "tracks": ["scene_id", "frame", "agent_id"]}
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def run_generate(args: list[str], timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess:
+    """Run ``python -m simgen.generate ARGS`` in a subprocess and return its result."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "simgen.generate", *map(str, args)],
+        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=timeout,
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"generate {args} exited {proc.returncode}:\n{proc.stderr}")
+    return proc
+
+
+def popen_generate(args: list[str]) -> subprocess.Popen:
+    """Start ``python -m simgen.generate ARGS`` in its own session (kill it with os.killpg)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "simgen.generate", *map(str, args)],
+        cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )
+
+
+def read_table(root: Path, name: str) -> pa.Table:
+    """One whole table of a dataset, read with plain pyarrow and sorted by its key."""
+    table = pq.read_table(Path(root) / name)
+    return table.sort_by([(k, "ascending") for k in SORT_KEYS[name]])
+
+
+def _nan_free(table: pa.Table) -> dict[str, pa.Array]:
+    """``table``'s columns with each float column split into (is-NaN flag, value with NaN as
+    0), so that ``Array.equals`` (for which NaN != NaN) compares NaN-aware."""
+    out: dict[str, pa.Array] = {}
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        col = col.combine_chunks()
+        if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+            out[f"{name}.lengths"] = pc.list_value_length(col)
+            col = pc.list_flatten(col)
+        if pa.types.is_floating(col.type):
+            nan = pc.is_nan(col)
+            out[f"{name}.isnan"] = nan
+            col = pc.if_else(nan, pa.scalar(0, col.type), col)
+        out[name] = col
+    return out
+
+
+def manifest_checksums(root: Path) -> dict[int, dict[str, str]]:
+    manifest = json.loads((Path(root) / "manifest.json").read_text())
+    return {r["chunk"]: {t: f["sha256"] for t, f in r["files"].items()} for r in manifest["shards"]}
+
+
+def assert_same_dataset(a: Path, b: Path) -> None:
+    """Two datasets hold the same arrays (all three tables) and the same shards."""
+    ma = json.loads((Path(a) / "manifest.json").read_text())
+    mb = json.loads((Path(b) / "manifest.json").read_text())
+    assert ma["complete"] and mb["complete"]
+    assert ma["config"] == mb["config"]
+    for name in SORT_KEYS:
+        ta, tb = read_table(a, name), read_table(b, name)
+        assert ta.schema.equals(tb.schema), name
+        assert ta.num_rows == tb.num_rows, name
+        ca, cb = _nan_free(ta), _nan_free(tb)
+        for col in ca:
+            assert ca[col].equals(cb[col]), f"{name}.{col} differs between {a} and {b}"
+    assert manifest_checksums(a) == manifest_checksums(b)
+    assert [r["scene_ids"] for r in ma["shards"]] == [r["scene_ids"] for r in mb["shards"]]
+
+
+def leftover_tmp(root: Path) -> list[Path]:
+    """Temporary files or folders anywhere in a dataset folder."""
+    return [p for p in Path(root).rglob("*") if ".tmp" in p.name]
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("tiny") / "ds"
+    proc = run_generate([*TINY_FLAGS, "--out", out])
+    return out, proc
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tiny_run) -> Path:
+    """A 4-scene dataset (2 chunks of 2 scenes, 30 frames); read-only, copy it to change it."""
+    return tiny_run[0]

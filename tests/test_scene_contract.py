@@ -1,0 +1,179 @@
+"""The scene contract on real simulated scenes: geometry, noise, visibility, walkability."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simgen import camera as cam
+from simgen.backends.sumo_map import build_map, map_name
+from simgen.chunk import load_map_info, run_chunk
+from simgen.config import CameraConfig, GeneratorConfig, TrafficConfig
+from simgen.dataset import Dataset, write_shard
+from simgen.noise import NoiseConfig, draw_scene_noise
+
+
+def make_cfg(**camera) -> GeneratorConfig:
+    return GeneratorConfig(
+        n=2,
+        frames=40,
+        scenes_per_sim=2,
+        traffic=TrafficConfig(warmup=150.0),
+        camera=CameraConfig(**camera),
+    ).validate()
+
+
+@pytest.fixture(scope="module", params=["ego", "static"])
+def generated(request, tmp_path_factory):
+    """(config, map dir, scenes as simulated, the same scenes read back from disk)."""
+    cfg = make_cfg(mode=request.param)
+    root = tmp_path_factory.mktemp(f"contract-{request.param}")
+    map_dir = build_map(cfg.map, cfg.buildings, cfg.seed, root / "maps" / map_name(cfg.map))
+    info, buildings = load_map_info(map_dir)
+    scenes = run_chunk(cfg, 0, map_dir, info, buildings)
+    import json
+
+    record = write_shard(root, 0, scenes)
+    manifest = {
+        "format": "ost-sim",
+        "format_version": 1,
+        "config": cfg.to_dict(),
+        "shards": [record],
+        "complete": True,
+    }
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    return cfg, map_dir, scenes, list(Dataset(root))
+
+
+def test_scenes_have_agents_of_both_kinds_and_some_in_sight(generated):
+    _, _, scenes, _ = generated
+    types = set(np.concatenate([s.agent_type for s in scenes]).tolist())
+    assert {"pedestrian", "vehicle"} <= types
+    assert sum(int(s.visible.sum()) for s in scenes) > 0
+    assert sum(int((s.present & ~s.visible).sum()) for s in scenes) > 0
+
+
+def test_reprojection_with_stored_P_reproduces_pixels(generated):
+    _, _, _, read = generated
+    for s in read:
+        m = s.present & (s.depth > 0)
+        t, i = np.nonzero(m)
+        hom = np.einsum("mij,mj->mi", s.P[t], np.column_stack([s.pos[t, i], np.ones(len(t))]))
+        uv = hom[:, :2] / hom[:, 2:3]
+        assert np.abs(uv - s.center2d[t, i]).max() < 1e-6
+        np.testing.assert_allclose(hom[:, 2], s.depth[t, i], atol=1e-9)
+        # The box: min/max of the projected 3D box corners, from the stored size and heading.
+        ok = np.isfinite(s.box2d[t, i]).all(axis=1)
+        t, i = t[ok], i[ok]
+        corners = cam.box_corners(s.pos[t, i], s.heading[t, i], s.size[i])  # (M, 8, 3)
+        h = np.einsum("mij,mkj->mki", s.P[t][:, :, :3], corners) + s.P[t][:, None, :, 3]
+        cu, cv = h[..., 0] / h[..., 2], h[..., 1] / h[..., 2]
+        box = np.column_stack([cu.min(1), cv.min(1), cu.max(1), cv.max(1)])
+        assert np.abs(box - s.box2d[t, i]).max() < 1e-6
+
+
+def test_stored_P_is_K_times_extrinsic_from_the_pose(generated):
+    _, _, _, read = generated
+    for s in read:
+        np.testing.assert_allclose(s.extrinsic, cam.extrinsics(s.ego_pose), atol=1e-9)
+        np.testing.assert_allclose(s.P, s.K @ s.extrinsic, atol=1e-9)
+
+
+def test_gps_minus_pos_is_exactly_the_noise_drawn(generated):
+    cfg, _, _, read = generated
+    for s in read:
+        noise = NoiseConfig.from_resolved({k: v for k, v in s.noise.items() if k != "seed"})
+        gps, _ = draw_scene_noise(s.pos[..., :2], s.agent_type, 1.0 / s.fps, noise, s.noise["seed"])
+        m = s.present
+        np.testing.assert_array_equal(s.gps[m] - s.pos[m, :2], gps[m] - s.pos[m, :2])
+        assert np.abs(s.gps[m] - s.pos[m, :2]).max() > 0  # the default presets are not clean
+
+
+def test_visible_implies_in_front_in_image_near_and_unoccluded(generated):
+    cfg, _, scenes, _ = generated
+    c = cfg.camera
+    for s in scenes:
+        W, H = s.image_size
+        v = s.visible
+        assert (s.depth[v] > c.near).all() and (s.depth[v] <= c.far).all()
+        u, vv = s.center2d[v, 0], s.center2d[v, 1]
+        assert ((u >= 0) & (u < W) & (vv >= 0) & (vv < H)).all()
+        assert (s.occlusion[v] <= c.max_occlusion).all()
+        assert not (v & ~s.present).any()
+        np.testing.assert_array_equal(s.in_front, s.present & (s.depth > c.near))
+
+
+def test_latlon_matches_sumo_geo_conversion(generated):
+    _, map_dir, _, read = generated
+    from simgen.backends.sumo import SumoBackend
+
+    s = read[0]
+    m = s.present & s.gps_valid
+    pts = s.gps[m][:5]
+    backend = SumoBackend(map_dir / "net.net.xml", TrafficConfig(), 0.1, 10.0, seed=1, ego=False)
+    backend.start()
+    try:
+        lonlat = np.array([backend.lonlat(float(x), float(y)) for x, y in pts])
+    finally:
+        backend.close()
+    np.testing.assert_allclose(s.latlon[m][:5], lonlat[:, ::-1], atol=1e-8)
+
+
+def test_pedestrians_lie_on_walkable_lanes(generated):
+    import shapely
+    import sumolib
+
+    _, map_dir, scenes, _ = generated
+    net = sumolib.net.readNet(
+        str(map_dir / "net.net.xml"), withInternal=True, withPedestrianConnections=True
+    )
+    walk = []
+    for edge in net.getEdges(withInternal=True):
+        for lane in edge.getLanes():
+            if lane.allows("pedestrian"):
+                shape = np.asarray(lane.getShape())[:, :2]
+                if edge.getFunction() == "walkingarea" and len(shape) >= 3:
+                    walk.append(shapely.Polygon(shape).buffer(0))
+                walk.append(shapely.LineString(shape).buffer(lane.getWidth() / 2))
+    area = shapely.union_all(walk).buffer(0.3)  # a person's half-length: we store the centre
+    pts = np.concatenate(
+        [
+            s.pos[s.present[:, k], k, :2]
+            for s in scenes
+            for k in np.flatnonzero(s.agent_type == "pedestrian")
+        ]
+    )
+    assert len(pts) > 100
+    inside = shapely.contains_xy(area, pts[:, 0], pts[:, 1])
+    assert inside.mean() == 1.0, (
+        f"{(~inside).sum()} of {len(pts)} pedestrian positions off walkable lanes"
+    )
+
+
+def test_static_camera_does_not_move_and_ego_camera_does(generated):
+    cfg, _, scenes, _ = generated
+    for s in scenes:
+        spread = np.ptp(s.ego_pose[:, :2], axis=0).max()
+        if cfg.camera.mode == "static":
+            assert spread == 0.0
+        else:
+            assert s.ego_pose[0, 2] == pytest.approx(cfg.camera.mount.height)
+            assert spread > 0.0 or np.isclose(
+                s.ego_pose[:, 3].std(), 0
+            )  # parked at a light is fine
+
+
+def test_same_seed_same_scene(generated):
+    cfg, map_dir, scenes, _ = generated
+    info, buildings = load_map_info(map_dir)
+    again = run_chunk(cfg, 0, map_dir, info, buildings)
+    for a, b in zip(scenes, again, strict=True):
+        np.testing.assert_array_equal(a.agent_id, b.agent_id)
+        np.testing.assert_array_equal(a.pos, b.pos)
+        np.testing.assert_array_equal(a.gps, b.gps)
+        np.testing.assert_array_equal(a.visible, b.visible)
+
+
+def test_data_files_exist(generated):
+    _, map_dir, _, _ = generated
+    assert (Path(map_dir) / "buildings.poly.xml").read_text().count("<poly ") > 10
