@@ -61,6 +61,12 @@ SCHEMAS: dict[str, pa.Schema] = {
 
 
 # -- scene <-> tables ----------------------------------------------------------------
+def _take_strings(values: np.ndarray, index: np.ndarray) -> pa.Array:
+    """``values[index]`` as an Arrow string array, without a per-row Python round trip."""
+    dictionary = pa.array([str(v) for v in values], type=pa.string())
+    return pa.DictionaryArray.from_arrays(pa.array(index, type=pa.int32()), dictionary).dictionary_decode()
+
+
 def scene_tables(sc: Scene) -> dict[str, pa.Table]:
     """The three tables' rows for one scene."""
     T = sc.n_frames
@@ -84,7 +90,7 @@ def scene_tables(sc: Scene) -> dict[str, pa.Table]:
     t, i = np.nonzero(sc.present)
     cols: dict[str, Any] = {
         "scene_id": np.full(len(t), sc.scene_id, dtype=np.int64), "frame": t.astype(np.int32),
-        "agent_id": sc.agent_id[i].astype(str), "agent_type": sc.agent_type[i].astype(str),
+        "agent_id": _take_strings(sc.agent_id, i), "agent_type": _take_strings(sc.agent_type, i),
         "length": sc.size[i, 0], "width": sc.size[i, 1], "height": sc.size[i, 2],
         "x": sc.pos[t, i, 0], "y": sc.pos[t, i, 1], "z": sc.pos[t, i, 2], "heading": sc.heading[t, i],
         "gps_x": sc.gps[t, i, 0], "gps_y": sc.gps[t, i, 1], "gps_valid": sc.gps_valid[t, i],
@@ -177,7 +183,12 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
             folder.mkdir(parents=True, exist_ok=True)
             tmps[name] = tmp = folder / f".{shard_name(chunk)}.tmp"
             table = pa.concat_tables(parts[name])
-            pq.write_table(table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20)
+            pq.write_table(
+            table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20,
+            # Dictionaries and statistics only where they pay: strings and the join keys.
+            use_dictionary=[c for c in ("agent_id", "agent_type", "backend", "map") if c in table.column_names],
+            write_statistics=[c for c in ("scene_id", "frame", "agent_id") if c in table.column_names],
+        )
             record["files"][name] = {"path": f"{name}/{shard_name(chunk)}", "rows": table.num_rows,
                                      "sha256": sha256(tmp)}
     except BaseException:

@@ -1,18 +1,13 @@
 """``python -m simgen.preview``: draw one scene of a dataset as a PNG, for a quick look.
 
-Left panel, bird's-eye view (world frame, metres): roads and sidewalks from the dataset's
-SUMO network, building footprints, the camera's path and field-of-view wedge (out to the
-``camera.far`` depth) at frame ``F``, agents at ``F`` as oriented boxes coloured in-sight or
-out-of-sight, each agent's exact track (solid) and noisy GPS track (dotted, valid fixes only).
+Left, bird's-eye view (world frame, metres): roads, sidewalks and buildings of the scene's map,
+the camera's path and field-of-view wedge (to depth ``camera.far``) at frame ``F``, agents at
+``F`` as oriented boxes (in-sight / out-of-sight), exact tracks (solid) and GPS (dotted).
+Right, the camera image at ``F`` (pixels, origin top-left, v down): road outlines and building
+silhouettes for context, visible agents' ``box2d`` (solid, labelled), hidden agents' exact
+projections (dashed) and the visible agents' visual tracks. Example::
 
-Right panel, the camera image at frame ``F`` (pixels, origin top-left, v down): the ground
-outline of roads and the silhouettes of buildings for context, visible agents' ``box2d``
-(solid, labelled), hidden agents' exact projections (``center2d`` and ``box2d``, dashed),
-and the visual tracks of the visible agents over the scene.
-
-Examples::
-
-    python -m simgen.preview data/sim --scene 0 --out scene.png --frame 100
+    python -m simgen.preview data/sim --scene 0 --out scene.png [--frame 100]
     python -m simgen.preview --noise-figure --out docs/noise.png [DATASET]
 """
 
@@ -23,7 +18,6 @@ import os
 import sys
 import tempfile
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -65,10 +59,10 @@ def find_map_dir(root: Path, map_name: str, seed: int | None) -> Path:
     )
 
 
-@lru_cache(maxsize=4)
 def load_map(map_dir: Path) -> MapLayers:
     """Read ``net.net.xml`` (sumolib) and ``map.json`` (buildings) into drawable layers."""
     import json
+    from xml.sax import SAXException
 
     import shapely
     import sumolib
@@ -77,13 +71,11 @@ def load_map(map_dir: Path) -> MapLayers:
         net = sumolib.net.readNet(str(map_dir / "net.net.xml"), withInternal=True,
                                   withPedestrianConnections=True)
         meta = json.loads((map_dir / "map.json").read_text())
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, SAXException) as exc:
         raise SimgenError(
             f"the map in {map_dir} cannot be read ({exc}); regenerate the dataset with --overwrite"
         ) from None
-    drive: list[np.ndarray] = []
-    walk: list[np.ndarray] = []
-    marks: list[np.ndarray] = []
+    drive, walk, marks = [], [], []  # lists of (K, 2) arrays
     for node in net.getNodes():
         if len(node.getShape()) >= 3:
             drive.append(np.asarray(node.getShape())[:, :2])
@@ -92,14 +84,11 @@ def load_map(map_dir: Path) -> MapLayers:
         for lane in edge.getLanes():
             shape = np.asarray(lane.getShape())[:, :2]
             walk_only = lane.allows("pedestrian") and not lane.allows("passenger")
-            if fn == "walkingarea":
-                if len(shape) >= 3:
-                    walk.append(shape)
-                continue
-            if len(shape) < 2:
+            if fn == "walkingarea" or len(shape) < 2:  # a walking area's shape is its outline
+                walk.extend([shape] if len(shape) >= 3 else [])
                 continue
             poly = shapely.LineString(shape).buffer(lane.getWidth() / 2, cap_style="flat")
-            if poly.is_empty or poly.geom_type != "Polygon":
+            if poly.geom_type != "Polygon" or poly.is_empty:
                 continue
             layer = walk if walk_only or fn == "crossing" else drive
             layer.append(np.asarray(poly.exterior.coords))
@@ -111,18 +100,32 @@ def load_map(map_dir: Path) -> MapLayers:
 
 
 # -- geometry --------------------------------------------------------------------------
-def frustum_xy(K: np.ndarray, extrinsic: np.ndarray, width: int, far: float) -> np.ndarray:
-    """The field-of-view wedge on the ground: (3, 2) camera, left and right corner at depth ``far``.
+def fov_ground(P: np.ndarray, size: tuple[int, int], near: float, far: float) -> np.ndarray:
+    """The camera's field of view on the ground plane z = 0, as a convex polygon (K, 2).
 
-    The corners are the image's left and right edges on the principal row, back-projected
-    with ``K`` and the world-to-camera ``[R | t]`` (3, 4) to camera-frame depth ``far``.
+    These are the ground points whose projection with ``P`` (3, 4) lies inside the W x H image
+    at camera depth in [``near``, ``far``]: each bound is a half-plane ``a x + b y + c >= 0``
+    (``K``'s last row is [0, 0, 1], so row 2 of ``P`` gives the depth), clipped in turn.
     """
-    R, t = extrinsic[:, :3], extrinsic[:, 3]
-    centre = -R.T @ t
-    pix = np.array([[0.0, K[1, 2], 1.0], [float(width), K[1, 2], 1.0]])
-    rays = far * (np.linalg.inv(K) @ pix.T)  # camera frame, z = far
-    corners = centre[:, None] + R.T @ rays
-    return np.vstack([centre[:2], corners[:2].T])
+    (W, H), rows = size, P[:, [0, 1, 3]]  # columns for x, y and 1 (z = 0)
+    one = np.array([0.0, 0.0, 1.0])
+    planes = [rows[2] - near * one, far * one - rows[2], rows[0], W * rows[2] - rows[0],
+              rows[1], H * rows[2] - rows[1]]
+    centre = -np.linalg.solve(P[:, :3], P[:, 3])[:2]  # camera position
+    poly = centre + 2 * far * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    for a in planes:  # Sutherland-Hodgman against one half-plane
+        val = poly @ a[:2] + a[2]
+        nxt, vnxt = np.roll(poly, -1, axis=0), np.roll(val, -1)
+        out = []
+        for p, q, fp, fq in zip(poly, nxt, val, vnxt, strict=True):
+            if fp >= 0:
+                out.append(p)
+            if fp * fq < 0:
+                out.append(p + (q - p) * fp / (fp - fq))
+        if not out:
+            return np.zeros((0, 2))
+        poly = np.array(out)
+    return poly
 
 
 def project_points(P: np.ndarray, extrinsic: np.ndarray, xyz: np.ndarray,
@@ -172,7 +175,7 @@ def _status(scene: Scene, f: int) -> np.ndarray:
     return np.where(~scene.present[f], 2, np.where(scene.visible[f], 0, 1))
 
 
-def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, far: float,
+def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, far: float,
                   radius: float) -> None:
     """The left panel: map, camera and frustum, agents at ``f``, exact and GPS tracks."""
     from matplotlib.collections import LineCollection, PolyCollection
@@ -187,9 +190,10 @@ def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, far: float,
                                      linestyles=(0, (4, 4)), alpha=0.7, zorder=1.6))
     ax.add_collection(PolyCollection([b for b, _ in layers.buildings], facecolors=C_BLD,
                                      edgecolors="#8f7d64", linewidths=0.6, zorder=2))
-    wedge = frustum_xy(scene.K, scene.extrinsic[f], scene.image_size[0], far)
-    ax.add_patch(Polygon(wedge, closed=True, facecolor=C_CAM, alpha=0.12, edgecolor=C_CAM,
-                         linewidth=1.0, linestyle="--", zorder=2.5))
+    fov = fov_ground(scene.P[f], scene.image_size, near, far)
+    if len(fov):
+        ax.add_patch(Polygon(fov, closed=True, facecolor=C_CAM, alpha=0.12, edgecolor=C_CAM,
+                             linewidth=1.0, linestyle="--", zorder=2.5))
     path = scene.ego_pose[:, :2]
     ax.plot(path[:, 0], path[:, 1], color=C_CAM, lw=2.2, alpha=0.6, zorder=3)
     ax.plot(*path[0], marker="s", ms=5, color=C_CAM, alpha=0.8, zorder=3)
@@ -292,13 +296,12 @@ def legend_handles() -> list[Any]:
 
     return [
         Patch(color=C_DRIVE, label="driving lane / junction"),
-        Patch(color=C_WALK, label="sidewalk / crossing"),
-        Patch(facecolor=C_BLD, edgecolor="#8f7d64", label="building"),
-        Patch(facecolor=C_CAM, alpha=0.25, edgecolor=C_CAM, ls="--", label="camera field of view"),
+        Patch(color=C_WALK, label="sidewalk / crossing"), Patch(fc=C_BLD, ec="#8f7d64", label="building"),
+        Patch(facecolor=C_CAM, alpha=0.25, edgecolor=C_CAM, ls="--", label="field of view on the ground (to far)"),
         Line2D([], [], color=C_CAM, lw=2.2, alpha=0.6, marker="o", ms=7,
                label="camera path (square: start), pose"),
-        Patch(facecolor=C_IN, edgecolor="black", label="agent in sight"),
-        Patch(facecolor=C_OUT, edgecolor="black", label="agent out of sight"),
+        Patch(fc=C_IN, ec="black", label="agent in sight"),
+        Patch(fc=C_OUT, ec="black", label="agent out of sight"),
         Line2D([], [], color="black", lw=1.2, label="exact track"),
         Line2D([], [], color="black", lw=0.8, ls=":", marker=".", ms=4,
                label="GPS track (valid fixes)"),
@@ -324,7 +327,7 @@ def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out
     fig = plt.figure(figsize=FIG_SIZE, dpi=DPI)
     left = fig.add_axes((0.045, 0.08, 0.39, 0.82))
     right = fig.add_axes((0.49, 0.30, 0.50, 0.60))
-    draw_birdseye(left, scene, f, layers, far, radius)
+    draw_birdseye(left, scene, f, layers, near, far, radius)
     draw_image(right, scene, f, layers, near, far)
     status = _status(scene, f)
     cam = f", {mode} camera" if mode else ""
@@ -361,11 +364,10 @@ def check_out(out: Path) -> None:
         raise SimgenError(f"--out {out} is a folder; pass a file path such as {out / 'scene.png'}")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise SimgenError(
-            f"cannot create the folder of --out {out} ({exc.strerror}); choose a writable path"
-        ) from None
-    if not os.access(out.parent, os.W_OK):
+        writable = os.access(out.parent, os.W_OK)
+    except OSError:
+        writable = False
+    if not writable:
         raise SimgenError(f"cannot write to the folder of --out {out}; choose a writable path")
 
 

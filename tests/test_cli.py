@@ -170,6 +170,25 @@ def test_resume_repairs_truncated_shard(tiny_dataset, tmp_path):
     assert Dataset(ds)[0].scene_id == 0
 
 
+def test_repair_that_fails_leaves_dataset_marked_incomplete(tiny_dataset, tmp_path, capsys, monkeypatch):
+    import simgen.generate as gen
+
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds)
+    shard = ds / "tracks" / "part-00001.parquet"
+    shard.write_bytes(shard.read_bytes()[:100])
+
+    def broken(*args, **kwargs):
+        raise SimgenError("the simulator stopped; rerun with --resume")
+
+    monkeypatch.setattr(gen, "produce_chunk", broken)
+    assert "the simulator stopped" in fails(capsys, tiny(ds, "--resume"))
+    m = json.loads((ds / "manifest.json").read_text())
+    assert m["complete"] is False and [r["chunk"] for r in m["shards"]] == [0]
+    assert not shard.exists() and not leftover_tmp(ds)
+    assert not Dataset(ds).complete and len(Dataset(ds)) == 2
+
+
 def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, tmp_path):
     ds = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds)

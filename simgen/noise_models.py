@@ -1,0 +1,380 @@
+"""The noise models: small frozen dataclasses, parameters in SI units, each with its own draw.
+
+Three kinds of model make up a device (see :mod:`simgen.noise`):
+
+* **additive** models draw an error ``e`` (T, N, d) that is added to the exact track:
+  :class:`WhiteGaussian`, :class:`Bias`, :class:`GaussMarkov`, :class:`Drift`,
+  :class:`Spikes` and the building-aware :class:`Nlos`. ``d`` is 2 for positioning (world
+  x, y) and 3 for an IMU channel (body x, y, z);
+* **validity** models draw where the device has no fix: :class:`Dropout` (Gilbert-Elliott);
+* **sampling** models bring fixes taken at a lower rate to the frame rate: :class:`LowRate`.
+
+Every model is built from a plain dict (``{"type": "white", "sigma": 1.0}``) by
+:func:`model_from_spec`, which rejects unknown types and keys and out-of-range values with a
+:class:`~simgen.errors.SimgenError` naming the parameter. ``spec()`` gives the dict back.
+
+Units: metres (positioning) or the IMU channel's unit, seconds, hertz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from simgen.errors import SimgenError
+
+
+@dataclass(frozen=True)
+class NoiseContext:
+    """What a model may look at besides its parameters.
+
+    ``pos_xy`` (T, N, 2) exact positions in metres (NaN where absent), ``present`` (T, N)
+    bool, ``time`` (T,) seconds, ``dt`` the frame spacing in seconds and ``buildings`` a
+    :class:`~simgen.visibility.BuildingIndex` or None.
+    """
+
+    pos_xy: np.ndarray
+    present: np.ndarray
+    time: np.ndarray
+    dt: float
+    buildings: Any = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.present.shape  # type: ignore[return-value]
+
+
+class NoiseModel:
+    """Base of every model: its ``type`` name, its ``kind`` and parameter checks."""
+
+    type: ClassVar[str] = ""
+    kind: ClassVar[str] = "additive"  # additive | validity | sampling
+
+    def spec(self) -> dict[str, Any]:
+        """The model as a JSON-ready dict ``{"type": ..., **params}``."""
+        return {"type": self.type, **asdict(self)}  # type: ignore[call-overload]
+
+    def _fail(self, name: str, rule: str) -> None:
+        raise SimgenError(f"noise {self.type}: {name} must be {rule}, got {getattr(self, name)!r}")
+
+    def _check_nonnegative(self, *names: str) -> None:
+        for name in names:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                self._fail(name, "a finite number >= 0")
+
+    def _check_positive(self, *names: str) -> None:
+        for name in names:
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                self._fail(name, "a finite number > 0")
+
+    def _check_probability(self, *names: str) -> None:
+        for name in names:
+            value = getattr(self, name)
+            if not np.isfinite(value) or not 0 <= value <= 1:
+                self._fail(name, "a probability in [0, 1]")
+
+
+class AdditiveModel(NoiseModel):
+    """An error process added to the exact track."""
+
+    kind: ClassVar[str] = "additive"
+
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
+        """Draw an error of shape (n_frames, n_agents, dim) at frame spacing ``dt`` s."""
+        raise NotImplementedError
+
+    def error(self, ctx: NoiseContext, rng: np.random.Generator, dim: int = 2) -> np.ndarray:
+        """The error (T, N, dim) for the tracks in ``ctx``; most models ignore the tracks."""
+        T, N = ctx.shape
+        return self.sample(T, N, ctx.dt, rng, dim)
+
+
+@dataclass(frozen=True)
+class WhiteGaussian(AdditiveModel):
+    """Independent zero-mean Gaussian error each frame, ``sigma`` (unit) per axis."""
+
+    type: ClassVar[str] = "white"
+    sigma: float = 1.0
+
+    def __post_init__(self) -> None:
+        self._check_nonnegative("sigma")
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        return rng.normal(0.0, self.sigma, size=(n_frames, n_agents, dim))
+
+
+@dataclass(frozen=True)
+class Bias(AdditiveModel):
+    """A constant offset per agent and axis for the whole scene, drawn N(0, ``sigma``²)."""
+
+    type: ClassVar[str] = "bias"
+    sigma: float = 1.0
+
+    def __post_init__(self) -> None:
+        self._check_nonnegative("sigma")
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        b = rng.normal(0.0, self.sigma, size=(1, n_agents, dim))
+        return np.repeat(b, n_frames, axis=0)
+
+
+@dataclass(frozen=True)
+class GaussMarkov(AdditiveModel):
+    """First-order Gauss-Markov bias: stationary std ``sigma``, correlation time ``tau`` s.
+
+    Discretised exactly: ``b[k+1] = phi * b[k] + sqrt(1 - phi**2) * sigma * w[k]`` with
+    ``phi = exp(-dt / tau)``; ``b[0]`` is drawn from the stationary law, so the process is
+    stationary from the first frame and its autocorrelation at lag ``tau`` is ``e**-1``.
+    PX4's simulated GPS (``sitl_gazebo`` gps plugin) uses this process with tau = 60 s.
+    """
+
+    type: ClassVar[str] = "gauss_markov"
+    sigma: float = 3.0
+    tau: float = 60.0
+
+    def __post_init__(self) -> None:
+        self._check_nonnegative("sigma")
+        self._check_positive("tau")
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        phi = float(np.exp(-dt / self.tau))
+        w = rng.normal(0.0, 1.0, size=(n_frames, n_agents, dim))
+        w[1:] *= self.sigma * np.sqrt(1.0 - phi * phi)
+        w[0] *= self.sigma
+        for k in range(1, n_frames):
+            w[k] += phi * w[k - 1]
+        return w
+
+
+@dataclass(frozen=True)
+class Drift(AdditiveModel):
+    """Random walk from zero at the first frame: std after ``t`` seconds is ``sigma * sqrt(t)``.
+
+    ``sigma`` is in unit per square-root second (m/√s for positioning); the variance grows
+    linearly, ``var(e(t)) = sigma**2 * t``.
+    """
+
+    type: ClassVar[str] = "drift"
+    sigma: float = 0.1
+
+    def __post_init__(self) -> None:
+        self._check_nonnegative("sigma")
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        steps = rng.normal(0.0, self.sigma * np.sqrt(dt), size=(n_frames, n_agents, dim))
+        steps[0] = 0.0
+        return np.cumsum(steps, axis=0)
+
+
+@dataclass(frozen=True)
+class Spikes(AdditiveModel):
+    """Multipath outliers: jumps of ``magnitude`` that last ``duration`` s, at ``rate`` per s.
+
+    A spike starts at a frame with probability ``rate * dt`` (Poisson onsets, independent
+    per agent), holds a constant offset of length ``magnitude`` in a uniformly random
+    direction for ``max(1, round(duration / dt))`` frames, and overlapping spikes add. The
+    mean square error per axis is ``magnitude**2 / d * rate * duration`` (d axes).
+    """
+
+    type: ClassVar[str] = "spike"
+    rate: float = 0.05
+    magnitude: float = 10.0
+    duration: float = 1.0
+
+    def __post_init__(self) -> None:
+        self._check_nonnegative("rate", "magnitude")
+        self._check_positive("duration")
+
+    def frames(self, dt: float) -> int:
+        """Length of one spike in frames."""
+        return max(1, int(round(self.duration / dt)))
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        p = self.rate * dt
+        if p > 1:
+            raise SimgenError(f"noise spike: rate * dt must be <= 1 (one onset a frame), got {p}")
+        onset = rng.random((n_frames, n_agents)) < p
+        direction = rng.normal(size=(n_frames, n_agents, dim))
+        direction /= np.linalg.norm(direction, axis=2, keepdims=True) + 1e-300
+        start = np.where(onset[..., None], self.magnitude * direction, 0.0)
+        step = start.copy()
+        n = self.frames(dt)
+        if n < n_frames:
+            step[n:] -= start[:-n]  # each spike ends n frames after it starts
+        return np.cumsum(step, axis=0)
+
+
+@dataclass(frozen=True)
+class Nlos(AdditiveModel):
+    """Building-aware non-line-of-sight error: larger and biased where buildings hide the sky.
+
+    Each scene gets ``n_sats`` satellite azimuths, uniform at random. A satellite is hidden
+    from an agent when the ground segment of length ``reach`` metres from the agent towards
+    it crosses a building footprint (a building of height h hides a satellite at elevation
+    el out to h / tan(el): 10 m at 35 degrees gives ~15 m). With ``f`` the hidden fraction,
+    the error is ``f * (bias * u + sigma * w)``: ``u`` points away from the hidden
+    satellites (a reflected signal travels further, which pushes the fix away from that
+    satellite) and ``w`` is white N(0, 1) per axis. No buildings, no error. Positioning only.
+    """
+
+    type: ClassVar[str] = "nlos"
+    reach: float = 15.0
+    bias: float = 8.0
+    sigma: float = 3.0
+    n_sats: int = 8
+
+    def __post_init__(self) -> None:
+        self._check_positive("reach")
+        self._check_nonnegative("bias", "sigma")
+        if not 1 <= self.n_sats <= 64:
+            self._fail("n_sats", "an integer in [1, 64]")
+
+    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+        return np.zeros((n_frames, n_agents, dim))
+
+    def error(self, ctx, rng, dim=2):
+        T, N = ctx.shape
+        az = rng.uniform(0.0, 2 * np.pi, size=self.n_sats)
+        w = rng.normal(size=(T, N, 2))
+        err = np.zeros((T, N, 2))
+        if ctx.buildings is None or getattr(ctx.buildings, "tree", None) is None:
+            return err
+        u = np.stack([np.cos(az), np.sin(az)], axis=1)  # (S, 2)
+        t, i = np.nonzero(ctx.present)
+        start = np.repeat(ctx.pos_xy[t, i], self.n_sats, axis=0)
+        end = start + self.reach * np.tile(u, (len(t), 1))
+        hidden = ctx.buildings.blocked(start, end).reshape(len(t), self.n_sats)
+        f = hidden.mean(axis=1)
+        away = -(hidden.astype(float) @ u)
+        away /= np.linalg.norm(away, axis=1, keepdims=True) + 1e-12
+        err[t, i] = f[:, None] * (self.bias * away + self.sigma * w[t, i])
+        return err
+
+
+@dataclass(frozen=True)
+class Dropout(NoiseModel):
+    """Bursty loss of fix: a two-state Gilbert-Elliott chain, one step a frame.
+
+    The chain spends a stationary fraction ``fraction`` of the time in the bad state, with
+    mean sojourn ``burst`` seconds there (leave-bad probability ``min(1, dt / burst)`` a
+    frame); a fix is lost with probability ``loss_bad`` in the bad state and ``loss_good``
+    in the good one. With the defaults (1, 0) the lost fraction is ``fraction`` and the
+    mean run of lost frames is ``burst / dt``. The first frame is drawn from the
+    stationary law. ``gps_valid`` is false where the fix is lost; the stored ``gps`` there
+    still holds the drawn error (consumers mask with ``gps_valid``).
+    """
+
+    type: ClassVar[str] = "dropout"
+    kind: ClassVar[str] = "validity"
+    fraction: float = 0.02
+    burst: float = 2.0
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        self._check_probability("fraction", "loss_good", "loss_bad")
+        self._check_positive("burst")
+
+    def transition(self, dt: float) -> tuple[float, float]:
+        """Per-frame probabilities (good -> bad, bad -> good)."""
+        p_bg = min(1.0, dt / self.burst)
+        if self.fraction >= 1:
+            return 1.0, 0.0
+        p_gb = self.fraction * p_bg / (1.0 - self.fraction)
+        if p_gb > 1:
+            raise SimgenError(
+                f"noise dropout: fraction {self.fraction} is too high for burst {self.burst} s "
+                f"at dt {dt} s; raise burst or lower fraction"
+            )
+        return p_gb, p_bg
+
+    def valid(self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+        """Draw the fix mask (n_frames, n_agents) bool: True where the device has a fix."""
+        p_gb, p_bg = self.transition(dt)
+        u = rng.random((n_frames, n_agents))
+        loss = rng.random((n_frames, n_agents))
+        bad = np.empty((n_frames, n_agents), dtype=bool)
+        if n_frames:
+            bad[0] = u[0] < self.fraction
+        for k in range(1, n_frames):
+            bad[k] = np.where(bad[k - 1], u[k] >= p_bg, u[k] < p_gb)
+        lost = loss < np.where(bad, self.loss_bad, self.loss_good)
+        return ~lost
+
+
+LOW_RATE_MODES = ("hold", "nearest", "interp")
+
+
+@dataclass(frozen=True)
+class LowRate(NoiseModel):
+    """Fixes at ``hz`` brought to the frame rate by ``mode``: hold, nearest or interp.
+
+    Fix epochs are the first frame at or after each multiple of ``1 / hz`` s of simulation
+    time (where the agent is present; an agent present for less than one period gets one fix
+    at its first frame). A fix is the exact position plus the drawn error at its epoch.
+    ``hold`` repeats the last fix (causal, zero-order hold); ``nearest`` takes the fix
+    nearest in time (Vi-Fi's ``nearst_gps``); ``interp`` interpolates linearly in time
+    between the fixes before and after (Vi-Fi's ``interl_gps``; non-causal), holding the
+    nearest fix outside them. Both Vi-Fi variants are stored in the scene's extras.
+    """
+
+    type: ClassVar[str] = "lowrate"
+    kind: ClassVar[str] = "sampling"
+    hz: float = 1.0
+    mode: str = "nearest"
+
+    def __post_init__(self) -> None:
+        self._check_positive("hz")
+        if self.mode not in LOW_RATE_MODES:
+            raise SimgenError(
+                f"noise lowrate: mode must be one of {', '.join(LOW_RATE_MODES)}, got {self.mode!r}"
+            )
+
+
+NOISE_TYPES: dict[str, type[NoiseModel]] = {
+    cls.type: cls for cls in (WhiteGaussian, Bias, GaussMarkov, Drift, Spikes, Nlos, Dropout, LowRate)
+}
+
+
+def _convert(name: str, key: str, value: Any, kind: str) -> Any:
+    if kind == "str":
+        if not isinstance(value, str):
+            raise SimgenError(f"noise {name}: {key} must be a string, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise SimgenError(f"noise {name}: {key} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except ValueError:
+        raise SimgenError(f"noise {name}: {key} must be a number, got {value!r}") from None
+    if kind == "int":
+        if not number.is_integer():
+            raise SimgenError(f"noise {name}: {key} must be an integer, got {value!r}")
+        return int(number)
+    return number
+
+
+def model_from_spec(spec: dict[str, Any]) -> NoiseModel:
+    """Build one model from ``{"type": ..., **params}``; unknown types or keys are errors."""
+    if not isinstance(spec, dict) or "type" not in spec:
+        raise SimgenError(f"noise model spec must be a dict with a 'type' key, got {spec!r}")
+    params = dict(spec)
+    name = params.pop("type")
+    cls = NOISE_TYPES.get(name)
+    if cls is None:
+        known = ", ".join(sorted(NOISE_TYPES))
+        raise SimgenError(f"unknown noise type {name!r}; use one of: {known}")
+    kinds = {f.name: str(f.type) for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = set(params) - set(kinds)
+    if unknown:
+        raise SimgenError(
+            f"noise {name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
+            f"allowed: {', '.join(sorted(kinds))}"
+        )
+    return cls(**{k: _convert(name, k, v, kinds[k]) for k, v in params.items()})
