@@ -195,7 +195,7 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
         raise
-    for name, tmp in tmps.items():
+    for tmp in tmps.values():
         os.replace(tmp, tmp.with_name(shard_name(chunk)))
     return record
 

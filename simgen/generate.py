@@ -20,7 +20,16 @@ from typing import Any
 
 from simgen import __version__
 from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
-from simgen.dataset import FORMAT, FORMAT_VERSION, MANIFEST, TABLES, read_manifest, sha256, write_json_atomic, write_shard
+from simgen.dataset import (
+    FORMAT,
+    FORMAT_VERSION,
+    MANIFEST,
+    TABLES,
+    read_manifest,
+    sha256,
+    write_json_atomic,
+    write_shard,
+)
 from simgen.errors import SimgenError, cli_errors
 from simgen.noise import parse_noise_spec
 

@@ -1,139 +1,154 @@
-"""Positioning noise: composable models applied to exact tracks.
+"""Positioning noise: devices made of composable models, applied to exact tracks.
 
-A noise model never touches the exact track. It returns the noisy fix and a validity mask;
-``gps - pos`` is exactly the error it drew. Models are configured from plain dicts
-(``{"type": "white", "sigma": 1.0}``), so a whole noise setup is JSON that the manifest
-and the ``scenes.noise`` column record.
+A noise model never touches the exact track. A **device** (:class:`GpsNoise`) is a list of
+models (:mod:`simgen.noise_models`): the additive ones' errors add up to ``e`` (T, N, 2)
+metres, the dropout ones decide ``gps_valid``, and an optional ``lowrate`` model brings
+fixes taken at ``hz`` to the frame rate. What ``gps - pos`` means:
 
-Units: metres, seconds. Arrays: ``(T, N, 2)`` world-frame x, y per frame and agent.
+* without ``lowrate``: exactly the drawn error ``e`` at every present frame (to float
+  rounding of ``(pos + e) - pos``);
+* with ``lowrate``: at fix epochs (extra column ``gps_fix``) exactly ``e``; between them the
+  error of the held or interpolated fix, i.e. ``e`` at the fix epoch(s) plus the agent's
+  motion since the held fix (hold, nearest) or the interpolation error (interp).
+
+Where a dropout hides the fix, ``gps_valid`` is false and ``gps`` still holds the drawn
+value (mask with ``gps_valid``). A whole scene's setup is a :class:`NoiseConfig`: one device
+per agent type, a fallback device, an optional IMU (:mod:`simgen.imu`) and, for the
+robustness sweep (:mod:`simgen.sweep`), a label of the setting. Its ``resolved()`` form is
+JSON that the manifest config and the ``scenes.noise`` column record (with the seed).
+
+Seeding: each agent type draws from ``default_rng([seed, stream(type)])`` and each model of
+the device from its own child stream, so adding agents of one type or appending a model
+never changes the other draws. Units: metres, seconds.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from simgen.errors import SimgenError
+from simgen.noise_models import (  # noqa: F401  (re-exported)
+    NOISE_TYPES,
+    GaussMarkov,
+    LowRate,
+    NoiseContext,
+    NoiseModel,
+    WhiteGaussian,
+    model_from_spec,
+)
 
 
-@dataclass(frozen=True)
-class NoiseModel:
-    """Base class: one additive error process, per agent, per axis."""
+# -- low-rate fixes --------------------------------------------------------------------
+def resample_fixes(
+    fix: np.ndarray, valid: np.ndarray, present: np.ndarray, time: np.ndarray, dt: float, hz: float
+) -> dict[str, Any]:
+    """Bring fixes taken at ``hz`` to the frame rate (see :class:`~simgen.noise_models.LowRate`).
 
-    type: ClassVar[str] = ""
+    Args:
+        fix: (T, N, 2) metres, the fix a receiver would report at every frame (pos + error).
+        valid: (T, N) bool, fix available; present: (T, N) bool; time: (T,) s; dt: frame s.
 
-    def sample(self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator) -> np.ndarray:
-        """Draw an error of shape (n_frames, n_agents, 2) in metres."""
-        raise NotImplementedError
+    Returns:
+        ``epoch`` (T, N) bool fix epochs, and for each of ``hold``, ``nearest``, ``interp`` a
+        pair ``(xy (T, N, 2), valid (T, N))``.
+    """
+    T, N = present.shape
+    k = np.floor(time * hz + 1e-6)
+    k_prev = np.floor(np.concatenate([[time[0] - dt], time[:-1]]) * hz + 1e-6) if T else k
+    epoch = (k > k_prev)[:, None] & present
+    lonely = present.any(axis=0) & ~epoch.any(axis=0)
+    epoch[present.argmax(axis=0)[lonely], np.flatnonzero(lonely)] = True
+    tt = np.arange(T)[:, None]
+    prev = np.maximum.accumulate(np.where(epoch, tt, -1), axis=0)
+    nxt = np.minimum.accumulate(np.where(epoch, tt, T)[::-1], axis=0)[::-1]
+    p = np.where(prev >= 0, prev, nxt).clip(0, max(T - 1, 0))
+    n = np.where(nxt < T, nxt, prev).clip(0, max(T - 1, 0))
+    tp, tn, tc = time[p], time[n], time[:, None]
+    near = np.where(tc - tp <= tn - tc, p, n)
 
-    def spec(self) -> dict[str, Any]:
-        return {"type": self.type, **asdict(self)}
+    def at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(a, idx[..., None] if a.ndim == 3 else idx, axis=0)
 
-    def _check_nonnegative(self, *names: str) -> None:
-        for name in names:
-            value = getattr(self, name)
-            if not np.isfinite(value) or value < 0:
-                raise SimgenError(f"noise {self.type}: {name} must be a finite number >= 0, got {value}")
-
-    def _check_positive(self, *names: str) -> None:
-        for name in names:
-            value = getattr(self, name)
-            if not np.isfinite(value) or value <= 0:
-                raise SimgenError(f"noise {self.type}: {name} must be a finite number > 0, got {value}")
-
-
-@dataclass(frozen=True)
-class WhiteGaussian(NoiseModel):
-    """Independent zero-mean Gaussian error each frame, ``sigma`` metres per axis."""
-
-    type: ClassVar[str] = "white"
-    sigma: float = 1.0
-
-    def __post_init__(self) -> None:
-        self._check_nonnegative("sigma")
-
-    def sample(self, n_frames, n_agents, dt, rng):
-        return rng.normal(0.0, self.sigma, size=(n_frames, n_agents, 2))
+    span = tn - tp
+    w = np.where(span > 0, (tc - tp) / np.where(span > 0, span, 1.0), 0.0)
+    fp, fn = at(fix, p), at(fix, n)
+    vp, vn = at(valid, p), at(valid, n)
+    return {
+        "epoch": epoch,
+        "hold": (fp, vp & present),
+        "nearest": (at(fix, near), at(valid, near) & present),
+        "interp": (fp + w[..., None] * (fn - fp), vp & vn & present),
+    }
 
 
-@dataclass(frozen=True)
-class GaussMarkov(NoiseModel):
-    """First-order Gauss-Markov bias: stationary std ``sigma`` metres, correlation time ``tau`` s.
+@dataclass
+class DeviceDraw:
+    """One device's draw for (T, N) agents: metres, world frame.
 
-    Discretised exactly: ``b[k+1] = phi * b[k] + sqrt(1 - phi**2) * sigma * w[k]`` with
-    ``phi = exp(-dt / tau)``; ``b[0]`` is drawn from the stationary law, so the process is
-    stationary from the first frame and its autocorrelation at lag ``tau`` is ``e**-1``.
+    ``gps`` (T, N, 2) and ``valid`` (T, N) are what the device reports at the frame rate;
+    ``error`` (T, N, 2) is the additive error drawn at every frame; ``epoch`` (T, N) marks
+    fix epochs (all present frames without low-rate sampling); ``nearest`` and ``interp``
+    are the two Vi-Fi low-rate variants ``(xy, valid)`` (equal to ``gps`` at full rate).
     """
 
-    type: ClassVar[str] = "gauss_markov"
-    sigma: float = 3.0
-    tau: float = 60.0
-
-    def __post_init__(self) -> None:
-        self._check_nonnegative("sigma")
-        self._check_positive("tau")
-
-    def sample(self, n_frames, n_agents, dt, rng):
-        phi = float(np.exp(-dt / self.tau))
-        w = rng.normal(0.0, 1.0, size=(n_frames, n_agents, 2))
-        w[1:] *= self.sigma * np.sqrt(1.0 - phi * phi)
-        w[0] *= self.sigma
-        for k in range(1, n_frames):
-            w[k] += phi * w[k - 1]
-        return w
-
-
-NOISE_TYPES: dict[str, type[NoiseModel]] = {
-    WhiteGaussian.type: WhiteGaussian,
-    GaussMarkov.type: GaussMarkov,
-}
-
-
-def model_from_spec(spec: dict[str, Any]) -> NoiseModel:
-    """Build one model from ``{"type": ..., **params}``; unknown types or keys are errors."""
-    if not isinstance(spec, dict) or "type" not in spec:
-        raise SimgenError(f"noise model spec must be a dict with a 'type' key, got {spec!r}")
-    params = dict(spec)
-    name = params.pop("type")
-    cls = NOISE_TYPES.get(name)
-    if cls is None:
-        known = ", ".join(sorted(NOISE_TYPES))
-        raise SimgenError(f"unknown noise type {name!r}; use one of: {known}")
-    allowed = {f.name for f in fields(cls)}
-    unknown = set(params) - allowed
-    if unknown:
-        raise SimgenError(
-            f"noise {name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
-            f"allowed: {', '.join(sorted(allowed))}"
-        )
-    try:
-        params = {k: float(v) for k, v in params.items()}
-    except (TypeError, ValueError):
-        raise SimgenError(f"noise {name}: parameters must be numbers, got {params}") from None
-    return cls(**params)
+    gps: np.ndarray
+    valid: np.ndarray
+    error: np.ndarray
+    epoch: np.ndarray
+    nearest: tuple[np.ndarray, np.ndarray]
+    interp: tuple[np.ndarray, np.ndarray]
 
 
 @dataclass(frozen=True)
 class GpsNoise:
-    """The error of one positioning device: the sum of its models' errors."""
+    """The positioning error of one device: the sum of its additive models' errors, masked by
+    its dropout models and resampled by its (at most one) ``lowrate`` model."""
 
     models: tuple[NoiseModel, ...] = ()
 
+    def __post_init__(self) -> None:
+        if sum(m.kind == "sampling" for m in self.models) > 1:
+            raise SimgenError("a noise device may hold at most one lowrate model")
+
+    @property
+    def low_rate(self) -> LowRate | None:
+        return next((m for m in self.models if isinstance(m, LowRate)), None)
+
+    def draw(self, ctx: NoiseContext, rng: np.random.Generator) -> DeviceDraw:
+        """Draw the device's reports for the tracks in ``ctx``; model ``i`` uses child ``i``
+        of ``rng``'s seed sequence."""
+        T, N = ctx.shape
+        error = np.zeros((T, N, 2))
+        valid = ctx.present.copy()
+        for model, gen in zip(self.models, rng.spawn(len(self.models)), strict=True):
+            if model.kind == "additive":
+                error += model.error(ctx, gen)  # type: ignore[attr-defined]
+            elif model.kind == "validity":
+                valid &= model.valid(T, N, ctx.dt, gen)  # type: ignore[attr-defined]
+        fix = ctx.pos_xy + error
+        lr = self.low_rate
+        if lr is None:
+            return DeviceDraw(fix, valid, error, ctx.present.copy(), (fix, valid), (fix, valid))
+        r = resample_fixes(fix, valid, ctx.present, ctx.time, ctx.dt, lr.hz)
+        gps, gv = r[lr.mode]
+        return DeviceDraw(gps, gv, error, r["epoch"], r["nearest"], r["interp"])
+
     def apply(
-        self, pos_xy: np.ndarray, dt: float, rng: np.random.Generator
+        self, pos_xy: np.ndarray, dt: float, rng: np.random.Generator,
+        present: np.ndarray | None = None, time: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Noisy fixes for exact positions ``pos_xy`` (T, N, 2) at frame spacing ``dt`` s.
 
         Returns ``gps`` (T, N, 2) metres and ``gps_valid`` (T, N) bool.
         """
-        T, N, _ = pos_xy.shape
-        error = np.zeros((T, N, 2))
-        for model in self.models:
-            error += model.sample(T, N, dt, rng)
-        return pos_xy + error, np.ones((T, N), dtype=bool)
+        present = np.isfinite(pos_xy).all(axis=2) if present is None else present
+        time = np.arange(len(pos_xy)) * dt if time is None else time
+        d = self.draw(NoiseContext(pos_xy, present, time, dt), rng)
+        return d.gps, d.valid
 
     def spec(self) -> list[dict[str, Any]]:
         return [m.spec() for m in self.models]
@@ -145,23 +160,49 @@ class GpsNoise:
         return cls(tuple(model_from_spec(s) for s in spec))
 
 
-# Presets. Figures are per axis (1-sigma) in metres.
+# -- presets ---------------------------------------------------------------------------
+# Figures are per axis (1 sigma) in metres unless stated. For a 2D Gaussian error of
+# sigma per axis, CEP (50 %) = 1.18 sigma and the 95 % radius = 2.45 sigma.
 PRESETS: dict[str, list[dict[str, Any]]] = {
-    # Smartphone GNSS in a city: a few metres, strongly correlated in time (a bias that
-    # wanders over about a minute) plus small jitter; Vi-Fi reports errors of 1-4 m+.
+    # Smartphone GNSS carried by a pedestrian, delivered at 1 Hz. Phones reach 4.9 m (95 %)
+    # under open sky (van Diggelen & Enge, ION GNSS+ 2015) and 5-10 m median in cities
+    # (Zandbergen & Barbeau, J. Navigation 64, 2011; Merry & Bettinger, PLoS ONE 14, 2019);
+    # Vi-Fi's phones show errors of a few metres that wander slowly. Hence a Gauss-Markov
+    # bias (3 m, tau 60 s as in PX4's simulated GPS) over 0.8 m jitter (95 % ~ 7.6 m), rare
+    # multipath jumps, short outages, and Android's 1 Hz fixes held to the frame rate.
     "phone": [
         {"type": "white", "sigma": 0.8},
-        {"type": "gauss_markov", "sigma": 2.5, "tau": 60.0},
+        {"type": "gauss_markov", "sigma": 3.0, "tau": 60.0},
+        {"type": "spike", "rate": 0.01, "magnitude": 8.0, "duration": 2.0},
+        {"type": "dropout", "fraction": 0.01, "burst": 3.0, "loss_good": 0.0, "loss_bad": 1.0},
+        {"type": "lowrate", "hz": 1.0, "mode": "nearest"},
     ],
-    # Automotive GNSS receiver: 1-2 m, correlated.
+    # The phone among buildings: adds the building-aware NLOS error (needs a map).
+    "phone-urban": [
+        {"type": "white", "sigma": 0.8},
+        {"type": "gauss_markov", "sigma": 3.0, "tau": 60.0},
+        {"type": "nlos", "reach": 15.0, "bias": 8.0, "sigma": 3.0, "n_sats": 8},
+        {"type": "dropout", "fraction": 0.02, "burst": 3.0, "loss_good": 0.0, "loss_bad": 1.0},
+        {"type": "lowrate", "hz": 1.0, "mode": "nearest"},
+    ],
+    # Automotive GNSS receiver at the frame rate (u-blox M8: CEP 2.0 m with SBAS, up to
+    # 10 Hz): 1-2 m, correlated (Gauss-Markov 1.2 m, tau 60 s, CEP ~1.5 m), rare outages.
     "vehicle-gnss": [
         {"type": "white", "sigma": 0.3},
-        {"type": "gauss_markov", "sigma": 1.0, "tau": 30.0},
+        {"type": "gauss_markov", "sigma": 1.2, "tau": 60.0},
+        {"type": "dropout", "fraction": 0.005, "burst": 2.0, "loss_good": 0.0, "loss_bad": 1.0},
     ],
-    # RTK fix: centimetres.
-    "rtk": [{"type": "white", "sigma": 0.02}],
-    # Lidar box centres (JRDB-like): small per-frame jitter.
-    "lidar": [{"type": "white", "sigma": 0.05}],
+    # RTK fix: centimetres (u-blox ZED-F9P: 0.01 m + 1 ppm CEP).
+    "rtk": [
+        {"type": "white", "sigma": 0.01},
+        {"type": "gauss_markov", "sigma": 0.01, "tau": 30.0},
+    ],
+    # Lidar box centres (JRDB-like): small per-frame jitter of the box fit (5 cm) and a
+    # slowly varying 3 cm offset of the annotation; VLP-16 range accuracy is +-3 cm.
+    "lidar": [
+        {"type": "white", "sigma": 0.05},
+        {"type": "gauss_markov", "sigma": 0.03, "tau": 2.0},
+    ],
     "clean": [],
 }
 
@@ -185,60 +226,194 @@ def resolve_device(spec: str | list[dict[str, Any]]) -> list[dict[str, Any]]:
     return GpsNoise.from_spec(spec).spec()
 
 
+# Extra track columns drawn by the noise (renoise replaces exactly these).
+LOW_RATE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("gps_fix", "bool"), ("gps_nearest_x", "float64"), ("gps_nearest_y", "float64"),
+    ("gps_nearest_valid", "bool"), ("gps_interp_x", "float64"), ("gps_interp_y", "float64"),
+    ("gps_interp_valid", "bool"),
+)
+
+
+def is_noise_column(name: str) -> bool:
+    """True for the extra track columns that the noise draws (low-rate variants, IMU)."""
+    return name in dict(LOW_RATE_COLUMNS) or name.startswith("imu_")
+
+
 @dataclass(frozen=True)
 class NoiseConfig:
-    """Noise for a whole scene: one device spec per agent type, plus a fallback."""
+    """Noise for a whole scene: one device spec per agent type, a fallback, an optional IMU.
+
+    ``by_type`` maps agent type -> preset name or model list; ``default`` is the device of
+    any other type; ``imu`` is None (no IMU columns), an IMU preset name or an IMU spec
+    (:func:`simgen.imu.resolve_imu`); ``sweep`` labels a robustness-sweep setting.
+    """
 
     by_type: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_BY_TYPE))
     default: Any = "vehicle-gnss"
+    imu: Any = None
+    sweep: dict[str, Any] | None = None
 
     def resolved(self) -> dict[str, Any]:
         """The fully expanded, JSON-ready configuration."""
+        from simgen.imu import resolve_imu
+
         return {
             "by_type": {k: resolve_device(v) for k, v in sorted(self.by_type.items())},
             "default": resolve_device(self.default),
+            "imu": None if self.imu is None else resolve_imu(self.imu),
+            "sweep": self.sweep,
         }
 
     def device_for(self, agent_type: str) -> GpsNoise:
         spec = self.by_type.get(agent_type, self.default)
         return GpsNoise.from_spec(resolve_device(spec))
 
+    @property
+    def has_low_rate(self) -> bool:
+        devices = [*self.by_type.values(), self.default]
+        return any(GpsNoise.from_spec(resolve_device(d)).low_rate is not None for d in devices)
+
+    def extra_columns(self) -> list[tuple[str, str]]:
+        """(name, dtype) of the extra track columns this config draws, in column order."""
+        from simgen.imu import IMU_COLUMNS
+
+        cols = list(LOW_RATE_COLUMNS) if self.has_low_rate else []
+        if self.imu is not None:
+            cols += [(c, "float64") for c in IMU_COLUMNS] + [("imu_valid", "bool")]
+        return cols
+
     def to_json(self) -> str:
         return json.dumps(self.resolved(), sort_keys=True)
 
     @classmethod
     def from_resolved(cls, d: dict[str, Any]) -> NoiseConfig:
-        return cls(by_type=dict(d["by_type"]), default=d["default"])
+        """Inverse of :meth:`resolved` (also reads the scenes table's ``noise`` JSON)."""
+        return cls(by_type=dict(d["by_type"]), default=d["default"], imu=d.get("imu"),
+                   sweep=d.get("sweep"))
 
 
-def parse_noise_spec(text: str) -> NoiseConfig:
-    """Parse ``--noise``: a preset name for every type, ``type=preset,...``, or JSON.
+def parse_noise_spec(text: str, base: NoiseConfig | None = None) -> NoiseConfig:
+    """Parse ``--noise``: a preset for every type, ``KEY=PRESET,...``, JSON or a sweep setting.
 
-    Examples: ``phone``; ``pedestrian=phone,vehicle=rtk``;
-    ``{"by_type": {"pedestrian": [{"type": "white", "sigma": 2}]}, "default": "clean"}``.
+    Keys are agent types, ``default`` or ``imu`` (an IMU preset: phone, vehicle, clean).
+    A sweep setting ``sweep:MODE:TYPE:STRENGTH`` adds the sweep's noise to ``base`` (the
+    default config if None). Examples: ``phone``; ``pedestrian=phone,vehicle=rtk,imu=phone``;
+    ``{"by_type": {"pedestrian": [{"type": "white", "sigma": 2}]}, "default": "clean"}``;
+    ``sweep:same:gaussian:0.05``.
     """
     text = text.strip()
+    if text.startswith("sweep:"):
+        from simgen.sweep import parse_setting
+
+        return parse_setting(text).noise_config(base or NoiseConfig())
     if text.startswith("{"):
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise SimgenError(f"--noise is not valid JSON ({exc.msg}); check the quoting") from None
-        unknown = set(d) - {"by_type", "default"}
+        unknown = set(d) - {"by_type", "default", "imu", "sweep"}
         if unknown:
-            raise SimgenError(f"--noise JSON has unknown key(s) {sorted(unknown)}; use by_type, default")
-        cfg = NoiseConfig(by_type=d.get("by_type", {}), default=d.get("default", "vehicle-gnss"))
+            raise SimgenError(
+                f"--noise JSON has unknown key(s) {sorted(unknown)}; use by_type, default, imu"
+            )
+        cfg = NoiseConfig(by_type=d.get("by_type", {}), default=d.get("default", "vehicle-gnss"),
+                          imu=d.get("imu"), sweep=d.get("sweep"))
     elif "=" in text:
-        by_type = dict(DEFAULT_BY_TYPE)
+        by_type, default, imu = dict(DEFAULT_BY_TYPE), "vehicle-gnss", None
         for item in text.split(","):
-            key, _, value = item.partition("=")
+            key, _, value = (s.strip() for s in item.partition("="))
             if not key or not value:
-                raise SimgenError(f"--noise item {item!r} is not TYPE=PRESET")
-            by_type[key.strip()] = value.strip()
-        cfg = NoiseConfig(by_type=by_type)
+                raise SimgenError(f"--noise item {item!r} is not KEY=PRESET")
+            if key == "imu":
+                imu = None if value == "none" else value
+            elif key == "default":
+                default = value
+            else:
+                by_type[key] = value
+        cfg = NoiseConfig(by_type=by_type, default=default, imu=imu)
     else:
         cfg = NoiseConfig(by_type={}, default=text)
     cfg.resolved()  # validate now
     return cfg
+
+
+# -- drawing a scene's noise ------------------------------------------------------------
+@dataclass
+class NoiseDraw:
+    """A scene's noise: ``gps`` (T, N, 2) m, ``gps_valid`` (T, N), ``error`` (T, N, 2) the
+    additive error drawn at every frame, and ``extras`` {column: (T, N)} in the order of
+    :meth:`NoiseConfig.extra_columns` (NaN / False where the agent is absent)."""
+
+    gps: np.ndarray
+    gps_valid: np.ndarray
+    error: np.ndarray
+    extras: dict[str, np.ndarray]
+
+
+def type_stream(name: str) -> int:
+    """The generator stream of agent type ``name`` (its first 8 bytes as an integer)."""
+    return int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
+
+
+def draw_noise(
+    pos_xy: np.ndarray,
+    agent_type: np.ndarray,
+    dt: float,
+    config: NoiseConfig,
+    seed: int,
+    *,
+    present: np.ndarray | None = None,
+    heading: np.ndarray | None = None,
+    time: np.ndarray | None = None,
+    buildings: Any = None,
+) -> NoiseDraw:
+    """Draw every device's (and the IMU's) noise for one scene.
+
+    Args:
+        pos_xy: (T, N, 2) exact positions, metres (NaN where absent); agent_type: (N,) str;
+        dt: frame spacing, s; seed: the scene's noise seed; present: (T, N) bool (default:
+        where ``pos_xy`` is finite); heading: (T, N) rad, needed for the IMU; time: (T,) s
+        simulation time (default ``arange(T) * dt``), fixes the low-rate epochs;
+        buildings: a BuildingIndex for the NLOS model, or None.
+    """
+    T, N, _ = pos_xy.shape
+    present = np.isfinite(pos_xy).all(axis=2) if present is None else np.asarray(present, bool)
+    time = np.arange(T) * dt if time is None else np.asarray(time, dtype=np.float64)
+    cols = config.extra_columns()
+    gps = np.full((T, N, 2), np.nan)
+    valid = np.zeros((T, N), dtype=bool)
+    error = np.zeros((T, N, 2))
+    extras = {name: np.zeros((T, N), bool) if k == "bool" else np.full((T, N), np.nan)
+              for name, k in cols}
+    low = config.has_low_rate
+    for name in sorted(set(np.asarray(agent_type).tolist())):
+        idx = np.flatnonzero(agent_type == name)
+        rng = np.random.default_rng([seed, type_stream(name)])
+        ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
+        d = config.device_for(name).draw(ctx, rng)
+        gps[:, idx], valid[:, idx], error[:, idx] = d.gps, d.valid, d.error
+        if low:
+            extras["gps_fix"][:, idx] = d.epoch
+            for variant, (xy, v) in (("nearest", d.nearest), ("interp", d.interp)):
+                extras[f"gps_{variant}_x"][:, idx] = xy[..., 0]
+                extras[f"gps_{variant}_y"][:, idx] = xy[..., 1]
+                extras[f"gps_{variant}_valid"][:, idx] = v
+    if config.imu is not None:
+        from simgen.imu import IMU_COLUMNS, IMU_STREAM, ImuConfig, synth_imu
+
+        if heading is None:
+            raise SimgenError("the IMU needs headings: pass heading= to draw_noise")
+        imu_cfg = ImuConfig.from_spec(config.imu)
+        rng = np.random.default_rng([seed, IMU_STREAM])
+        imu, imu_valid = synth_imu(pos_xy, heading, present, dt, imu_cfg, rng)
+        for k, c in enumerate(IMU_COLUMNS):
+            extras[c] = imu[..., k]
+        extras["imu_valid"] = imu_valid
+    gps[~present] = np.nan
+    for name, k in cols:
+        if k != "bool":
+            extras[name][~present] = np.nan
+    return NoiseDraw(gps, valid & present, error, extras)
 
 
 def draw_scene_noise(
@@ -248,25 +423,7 @@ def draw_scene_noise(
     config: NoiseConfig,
     seed: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Noisy fixes for every agent of a scene.
-
-    Each agent type gets its own generator stream, derived from ``seed`` and the type's
-    name, so adding agents of one type never changes another type's noise.
-
-    Args:
-        pos_xy: (T, N, 2) exact positions, metres; agent_type: (N,) str.
-
-    Returns:
-        ``gps`` (T, N, 2) and ``gps_valid`` (T, N).
-    """
-    T, N, _ = pos_xy.shape
-    gps = np.empty((T, N, 2))
-    valid = np.ones((T, N), dtype=bool)
-    for name in sorted(set(agent_type.tolist())):
-        idx = np.flatnonzero(agent_type == name)
-        stream = int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
-        rng = np.random.default_rng([seed, stream])
-        g, v = config.device_for(name).apply(pos_xy[:, idx], dt, rng)
-        gps[:, idx] = g
-        valid[:, idx] = v
-    return gps, valid
+    """Noisy fixes ``gps`` (T, N, 2) metres and ``gps_valid`` (T, N) for every agent of a
+    scene; see :func:`draw_noise` (which also gives the IMU and low-rate extras)."""
+    d = draw_noise(pos_xy, agent_type, dt, config, seed)
+    return d.gps, d.gps_valid

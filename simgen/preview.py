@@ -195,8 +195,8 @@ def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float,
         ax.add_patch(Polygon(fov, closed=True, facecolor=C_CAM, alpha=0.12, edgecolor=C_CAM,
                              linewidth=1.0, linestyle="--", zorder=2.5))
     path = scene.ego_pose[:, :2]
-    ax.plot(path[:, 0], path[:, 1], color=C_CAM, lw=2.2, alpha=0.6, zorder=3)
-    ax.plot(*path[0], marker="s", ms=5, color=C_CAM, alpha=0.8, zorder=3)
+    ax.plot(path[:, 0], path[:, 1], color=C_CAM, lw=2.6, alpha=0.55, zorder=3.6)
+    ax.plot(*path[0], marker="s", ms=6, color=C_CAM, alpha=0.8, zorder=3.6)
     ax.plot(*path[f], marker="o", ms=9, color=C_CAM, mec="white", mew=1.5, zorder=6)
     status = _status(scene, f)
     colours = np.array([C_IN, C_OUT, C_ABSENT])[status]
