@@ -358,10 +358,10 @@ def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out
 # -- command line ------------------------------------------------------------------------
 def check_out(out: Path) -> None:
     """Fail early, before any drawing, if ``out`` cannot become a PNG file."""
-    if out.suffix.lower() != ".png":
-        raise SimgenError(f"--out {out} must end in .png; pass e.g. --out scene.png")
     if out.is_dir():
         raise SimgenError(f"--out {out} is a folder; pass a file path such as {out / 'scene.png'}")
+    if out.suffix.lower() != ".png":
+        raise SimgenError(f"--out {out} must end in .png; pass e.g. --out scene.png")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         writable = os.access(out.parent, os.W_OK)

@@ -190,7 +190,17 @@ def road_lanes(net_file: Path) -> list[tuple[np.ndarray, float, bool]]:
 def _read_net(path: str):
     import sumolib
 
-    return sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+    if not Path(path).is_file():
+        raise SimgenError(
+            f"the SUMO network {path} is missing; rerun the generator to rebuild the map"
+        )
+    try:
+        return sumolib.net.readNet(path, withInternal=True, withPedestrianConnections=True)
+    except Exception as exc:  # sumolib raises whatever its XML parser raises
+        raise SimgenError(
+            f"the SUMO network {path} cannot be read ({type(exc).__name__}); "
+            "delete its map folder and rerun the generator to rebuild it"
+        ) from None
 
 
 def make_buildings(net_file: Path, cfg: BuildingConfig, seed: int) -> list[Building]:

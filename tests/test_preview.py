@@ -1,0 +1,156 @@
+"""``python -m simgen.preview``: the PNG it writes, its field-of-view geometry and bad input."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simgen import preview
+from simgen.dataset import Dataset
+from simgen.errors import SimgenError
+from simgen.generate import main as generate_main
+
+ROOT = Path(__file__).resolve().parents[1]
+FLAGS = ["--n", "2", "--frames", "20", "--scenes-per-sim", "2", "--warmup", "60", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("preview") / "ego"
+    assert generate_main([*FLAGS, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def static_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("preview") / "static"
+    assert generate_main([*FLAGS, "--camera", "static", "--out", str(out)]) == 0
+    return out
+
+
+def run_preview(*args: object) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.run([sys.executable, "-m", "simgen.preview", *map(str, args)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=60)
+
+
+def read_png(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        return np.asarray(im.convert("RGB"))
+
+
+def one_error_line(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+    return lines[0]
+
+
+def test_cli_writes_png(dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "figs" / "scene.png"  # the folder does not exist yet
+    proc = run_preview(dataset, "--scene", 1, "--frame", 3, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    img = read_png(out)
+    assert img.shape == (800, 1800, 3)
+    colours = np.unique(img.reshape(-1, 3), axis=0)
+    assert len(colours) > 50, f"only {len(colours)} colours"
+    # Both panels are drawn: neither half of the figure is blank.
+    for half in (img[:, :900], img[:, 900:]):
+        assert (half.reshape(-1, 3) != half[0, 0]).any(axis=1).mean() > 0.2
+    # The driving-lane colour fills part of the bird's-eye view.
+    lane = np.array([int(preview.C_DRIVE[k:k + 2], 16) for k in (1, 3, 5)])
+    assert (np.abs(img[:, :800].astype(int) - lane).sum(axis=2) < 6).mean() > 0.01
+    assert sorted(p.name for p in out.parent.iterdir()) == ["scene.png"]  # no temp file left
+
+
+def test_static_camera_and_default_frame(static_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "static.png"
+    out.write_bytes(b"old")
+    assert preview.preview(static_dataset, 0, out) == out
+    assert read_png(out).shape == (800, 1800, 3)
+
+
+def test_scene_out_of_range(dataset: Path, tmp_path: Path) -> None:
+    line = one_error_line(run_preview(dataset, "--scene", 2, "--out", tmp_path / "x.png"))
+    assert "--scene 2" in line and "2 scenes" in line
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_missing_dataset(tmp_path: Path) -> None:
+    line = one_error_line(run_preview(tmp_path / "nope", "--out", tmp_path / "x.png"))
+    assert "does not exist" in line and str(tmp_path / "nope") in line
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--frame", "20"], "--frame 20"),
+    (["--frame", "-1"], "--frame -1"),
+    (["--out-is-dir"], "is a folder"),
+    (["--out-not-png"], "must end in .png"),
+])
+def test_bad_input_in_process(dataset: Path, tmp_path: Path, capsys, argv, words) -> None:
+    out = tmp_path / "x.png"
+    if argv == ["--out-is-dir"]:
+        out, argv = tmp_path, []
+    elif argv == ["--out-not-png"]:
+        out, argv = tmp_path / "x.jpg", []
+    assert preview.main([str(dataset), "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error: ") and words in err, err
+
+
+def test_fov_polygon_matches_in_fov(dataset: Path, static_dataset: Path) -> None:
+    """Agents inside the drawn field of view are exactly those in the image within ``far``."""
+    from matplotlib.path import Path as MplPath
+
+    checked = 0
+    for root in (dataset, static_dataset):
+        ds = Dataset(root)
+        cam = ds.manifest["config"]["camera"]
+        for sc in ds:
+            for f in range(0, sc.n_frames, 4):
+                poly = preview.fov_ground(sc.P[f], sc.image_size, cam["near"], cam["far"])
+                assert len(poly) >= 3
+                inside = MplPath(poly).contains_points(sc.pos[f, :, :2])
+                want = sc.in_fov[f] & (sc.depth[f] <= cam["far"])
+                here = sc.present[f]
+                np.testing.assert_array_equal(inside[here], want[here])
+                checked += int(want[here].sum())
+    assert checked > 0, "no agent was in the field of view: the check checked nothing"
+
+
+def test_find_map_dir(tmp_path: Path) -> None:
+    maps = tmp_path / "maps"
+    (maps / "grid4x100l2-custom").mkdir(parents=True)
+    (maps / "grid4x100l2-custom" / "net.net.xml").write_text("<net/>")
+    assert preview.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-custom"
+    (maps / "grid4x100l2-s0").mkdir()
+    (maps / "grid4x100l2-s0" / "net.net.xml").write_text("<net/>")
+    assert preview.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-s0"
+    with pytest.raises(SimgenError, match="2 folders"):
+        preview.find_map_dir(tmp_path, "grid4x100l2", seed=7)
+    with pytest.raises(SimgenError, match="no folder"):
+        preview.find_map_dir(tmp_path, "spider5x100l2", seed=0)
+
+
+def test_noise_figure_branch(tmp_path: Path, capsys, monkeypatch) -> None:
+    calls = []
+    fake = types.ModuleType("simgen.noise_figure")
+    fake.plot_noise_types = lambda out, seed, dataset: calls.append((out, seed, dataset))
+    monkeypatch.setitem(sys.modules, "simgen.noise_figure", fake)
+    out = tmp_path / "noise.png"
+    assert preview.main(["--noise-figure", "--out", str(out)]) == 0
+    assert calls == [(out, 0, None)]
+    monkeypatch.setitem(sys.modules, "simgen.noise_figure", None)  # the module is missing
+    capsys.readouterr()
+    assert preview.main(["--noise-figure", "--out", str(out), str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "simgen.noise_figure is missing" in err

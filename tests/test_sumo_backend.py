@@ -1,0 +1,104 @@
+"""The SUMO backend: the one-simulation guard, start-up failures, maps and traffic."""
+
+import numpy as np
+import pytest
+
+from simgen.backends.sumo import SumoBackend
+from simgen.backends.sumo_map import build_map, load_buildings, map_name
+from simgen.config import BuildingConfig, MapConfig, TrafficConfig
+from simgen.errors import SimgenError
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    cfg = MapConfig()
+    return build_map(cfg, BuildingConfig(), 0, tmp_path_factory.mktemp("map") / map_name(cfg))
+
+
+def test_second_simulation_in_one_process_is_refused(grid):
+    first = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    first.start()
+    try:
+        second = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=2)
+        with pytest.raises(SimgenError, match="already running in this process"):
+            second.start()
+        first.step()  # the first one is untouched
+    finally:
+        first.close()
+    again = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=2)
+    again.start()  # sequential restarts are fine
+    again.close()
+
+
+def test_an_unreadable_network_is_a_clear_error(tmp_path, grid):
+    bad = tmp_path / "broken.net.xml"
+    bad.write_text("<net><edge id=")
+    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    backend.net_file = bad
+    with pytest.raises(SimgenError, match="broken.net.xml cannot be read"):
+        backend.start()
+
+
+def test_a_simulator_that_fails_to_start_is_a_clear_error(grid, monkeypatch):
+    import libsumo
+
+    def refuse(args):
+        raise libsumo.TraCIException("Error: cannot open network")
+
+    monkeypatch.setattr(libsumo, "start", refuse)
+    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    with pytest.raises(SimgenError, match="SUMO did not start"):
+        backend.start()
+    monkeypatch.undo()
+    ok = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    ok.start()  # the guard was not left set by the failed start
+    ok.close()
+
+
+def test_recording_reports_centres_types_and_the_ego(grid):
+    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 200.0, seed=4)
+    backend.start()
+    try:
+        backend.warm_up(60.0)
+        backend.begin_record()
+        for _ in range(10):
+            backend.step()
+            backend.read_state()
+        batch = backend.end_record()
+    finally:
+        backend.close()
+    assert batch.n_frames == 10
+    np.testing.assert_allclose(np.diff(batch.time), 0.1, atol=1e-9)
+    assert np.isfinite(batch.ego).all()  # the ego drives the whole time
+    assert "ego" not in {batch.ids[c] for c in batch.agent}
+    kinds = {backend.agent_info(batch.ids[c]).type for c in np.unique(batch.agent)}
+    assert {"pedestrian", "vehicle"} <= kinds
+    info = backend.agent_info("car17")
+    assert (info.type, info.length, info.offset) == ("vehicle", 4.6, 2.3)
+
+
+def test_buildings_stay_off_the_roads(grid):
+    import shapely
+
+    from simgen.backends.sumo_map import road_lanes
+
+    roads = shapely.union_all(
+        [shapely.LineString(s).buffer(w / 2) for s, w, _ in road_lanes(grid / "net.net.xml")]
+    )
+    buildings = load_buildings(grid)
+    assert len(buildings) > 20
+    overlap = sum(shapely.Polygon(b.shape).intersection(roads).area for b in buildings)
+    assert overlap < 1e-6
+    heights = np.array([b.height for b in buildings])
+    assert (
+        heights.min() >= BuildingConfig().min_height
+        and heights.max() <= BuildingConfig().max_height
+    )
+
+
+@pytest.mark.parametrize("kind", ["spider", "rand"])
+def test_other_network_kinds_build_with_a_geo_reference(tmp_path, kind):
+    cfg = MapConfig(kind=kind)
+    d = build_map(cfg, BuildingConfig(), 3, tmp_path / kind)
+    text = (d / "net.net.xml").read_text()
+    assert "+proj=tmerc" in text and "walkingarea" in text
