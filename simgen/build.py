@@ -16,7 +16,7 @@ import numpy as np
 from simgen import camera as cam
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.config import GeneratorConfig
-from simgen.noise import draw_scene_noise
+from simgen.noise import draw_noise
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex, occlusion
 
@@ -121,9 +121,12 @@ def build_scene(
     with np.errstate(invalid="ignore"):
         visible = candidates & (occ <= c.max_occlusion)
 
-    gps, gps_valid = draw_scene_noise(pos[..., :2], types, cfg.dt, cfg.noise, noise_seed)
-    gps[~present] = np.nan
-    gps_valid &= present
+    # Positioning noise, low-rate variants and IMU (simgen.noise owns this block).
+    drawn = draw_noise(
+        pos[..., :2], types, cfg.dt, cfg.noise, noise_seed,
+        present=present, heading=heading, time=batch.time, buildings=buildings,
+    )
+    gps, gps_valid = drawn.gps, drawn.gps_valid
     latlon = to_latlon(gps, map_info.proj)
     for arr in (center2d, box2d, depth):
         arr[~present] = np.nan
@@ -159,4 +162,5 @@ def build_scene(
         in_fov=in_fov,
         occlusion=occ,
         visible=visible,
+        extras=drawn.extras,  # noise-drawn extra track columns (simgen.noise)
     )

@@ -29,7 +29,7 @@ class StaticView:
 
 def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
     """Candidate fixed-camera poses: on each incoming road of each traffic-light junction,
-    ``static_offset`` metres back from the junction, over the right sidewalk, facing it."""
+    ``static_offset`` metres back from the junction, just past the right sidewalk, facing it."""
     from simgen.backends.sumo_map import _read_net
 
     net = _read_net(str(net_file))
@@ -47,7 +47,8 @@ def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
             d = d / (np.linalg.norm(d) + 1e-9)
             right = np.array([d[1], -d[0]])
             width = sum(lane.getWidth() for lane in edge.getLanes())
-            p = np.array([jx, jy]) - c.static_offset * d + (0.5 * width + 1.0) * right
+            # An edge's lanes lie to the right of its shape; the camera stands just past the sidewalk.
+            p = np.array([jx, jy]) - c.static_offset * d + (width + 0.8) * right
             yaw = float(np.arctan2(jy - p[1], jx - p[0]))
             views.append(np.array([p[0], p[1], c.static_height, yaw, c.static_pitch, 0.0]))
     return views

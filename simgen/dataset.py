@@ -100,7 +100,15 @@ def scene_tables(sc: Scene) -> dict[str, pa.Table]:
         "depth": sc.depth[t, i], "in_fov": sc.in_fov[t, i], "occlusion": sc.occlusion[t, i].astype(np.float32),
         "visible": sc.visible[t, i], "in_front": sc.in_front[t, i],
     }
-    tracks = pa.table(cols, schema=SCHEMAS["tracks"])
+    # Scene.extras, (T, N) arrays (IMU, low-rate GPS variants, ...), follow the contract's
+    # columns in their dict order.
+    schema = SCHEMAS["tracks"]
+    for name, arr in sc.extras.items():
+        if name in cols:
+            raise SimgenError(f"scene extra {name!r} clashes with a contract column; rename it")
+        cols[name] = arr[t, i]
+        schema = schema.append(pa.field(name, pa.from_numpy_dtype(arr.dtype)))
+    tracks = pa.table(cols, schema=schema)
     return {"scenes": scenes, "frames": frames, "tracks": tracks}
 
 

@@ -216,14 +216,25 @@ DEFAULT_BY_TYPE: dict[str, str] = {
 }
 
 
+_DEVICES: dict[str, GpsNoise] = {}
+
+
+def device(spec: str | list[dict[str, Any]]) -> GpsNoise:
+    """The device of a preset name or an explicit model list (validated, cached)."""
+    key = spec if isinstance(spec, str) else json.dumps(spec, sort_keys=True)
+    if key not in _DEVICES:
+        if isinstance(spec, str):
+            if spec not in PRESETS:
+                known = ", ".join(sorted(PRESETS))
+                raise SimgenError(f"unknown noise preset {spec!r}; use one of: {known}")
+            spec = PRESETS[spec]
+        _DEVICES[key] = GpsNoise.from_spec(spec)
+    return _DEVICES[key]
+
+
 def resolve_device(spec: str | list[dict[str, Any]]) -> list[dict[str, Any]]:
     """A preset name or an explicit model list -> an explicit model list (validated)."""
-    if isinstance(spec, str):
-        if spec not in PRESETS:
-            known = ", ".join(sorted(PRESETS))
-            raise SimgenError(f"unknown noise preset {spec!r}; use one of: {known}")
-        spec = PRESETS[spec]
-    return GpsNoise.from_spec(spec).spec()
+    return device(spec).spec()
 
 
 # Extra track columns drawn by the noise (renoise replaces exactly these).
@@ -265,13 +276,12 @@ class NoiseConfig:
         }
 
     def device_for(self, agent_type: str) -> GpsNoise:
-        spec = self.by_type.get(agent_type, self.default)
-        return GpsNoise.from_spec(resolve_device(spec))
+        return device(self.by_type.get(agent_type, self.default))
 
     @property
     def has_low_rate(self) -> bool:
         devices = [*self.by_type.values(), self.default]
-        return any(GpsNoise.from_spec(resolve_device(d)).low_rate is not None for d in devices)
+        return any(device(d).low_rate is not None for d in devices)
 
     def extra_columns(self) -> list[tuple[str, str]]:
         """(name, dtype) of the extra track columns this config draws, in column order."""

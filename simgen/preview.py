@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -221,11 +220,8 @@ def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float,
     lo = np.minimum(path[f] - radius, np.nanmin(path, axis=0) - 15.0)
     hi = np.maximum(path[f] + radius, np.nanmax(path, axis=0) + 15.0)
     mid, half = (lo + hi) / 2, float((hi - lo).max() / 2)
-    ax.set_xlim(mid[0] - half, mid[0] + half)
-    ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x east (m)")
-    ax.set_ylabel("y north (m)")
+    ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half),
+           aspect="equal", xlabel="x east (m)", ylabel="y north (m)")
     ax.set_title("bird's-eye view (world frame)", fontsize=11)
 
 
@@ -240,9 +236,8 @@ def draw_image(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, fa
     ax.set_facecolor("#e3e3e3")
     ax.add_patch(Rectangle((0, 0), W, H, facecolor="#eef3f8", edgecolor="none", zorder=0.5))
     clip = Rectangle((0, 0), W, H, transform=ax.transData)
-    yaw = scene.ego_pose[f, 3]
-    dirs = np.array([[np.cos(yaw + a), np.sin(yaw + a), 0.0] for a in (-0.6, 0.6)])
-    hz = dirs @ P[:, :3].T
+    yaw = scene.ego_pose[f, 3] + np.array([-0.6, 0.6])
+    hz = np.c_[np.cos(yaw), np.sin(yaw), np.zeros(2)] @ P[:, :3].T
     if (hz[:, 2] > 0).all():  # the horizon: vanishing points of horizontal directions
         uv = hz[:, :2] / hz[:, 2:]
         slope = (uv[1, 1] - uv[0, 1]) / (uv[1, 0] - uv[0, 0])
@@ -263,30 +258,30 @@ def draw_image(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, fa
         ax.patches[-1].set_clip_path(clip)
     status = _status(scene, f)
     for i in np.flatnonzero(status == 0):
-        track = scene.center2d[:, i]
-        ax.plot(track[:, 0], track[:, 1], color=C_IN, lw=1.0, alpha=0.35, zorder=2)
+        ax.plot(*scene.center2d[:, i].T, color=C_IN, lw=1.0, alpha=0.35, zorder=2)
     for i in np.flatnonzero(status == 1):
-        u, v = scene.center2d[f, i]
-        box = scene.box2d[f, i]
+        (u, v), box = scene.center2d[f, i], scene.box2d[f, i]
         if np.isfinite(box).all():
             ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False,
                                    edgecolor=C_OUT, lw=1.0, ls="--", alpha=0.8, zorder=3))
         if np.isfinite(u):
             ax.plot(u, v, marker="x", ms=6, mew=1.5, color=C_OUT, zorder=3.5)
-    for i in np.flatnonzero(status == 0):
+    placed: list[tuple[float, float, float, float]] = []  # label boxes, to stack rather than overlap
+    cw, lh = W / 150, H / 36  # about one character's width and a label's height, in pixels
+    for i in sorted(np.flatnonzero(status == 0), key=lambda i: tuple(scene.box2d[f, i, [1, 0]])):
         x1, y1, x2, y2 = scene.box2d[f, i]
         ax.add_patch(Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, edgecolor=C_IN, lw=1.8,
                                zorder=4))
         ax.plot(*scene.center2d[f, i], marker="o", ms=3, color=C_IN, zorder=4)
-        ax.text(max(x1, 0), max(y1, 0) - 6, str(scene.agent_type[i]), fontsize=7, color="white",
-                va="bottom", ha="left", zorder=4.5, clip_on=True,
-                bbox={"boxstyle": "square,pad=0.15", "facecolor": C_IN, "edgecolor": "none"})
+        label, x, y = str(scene.agent_type[i]), max(x1, 0.0), max(y1, 0.0) - 6
+        w = cw * len(label)
+        while any(x < b1 and a1 < x + w and y - lh < d1 and c1 < y for a1, b1, c1, d1 in placed):
+            y -= lh
+        placed.append((x, x + w, y - lh, y))
+        ax.text(x, y, label, fontsize=7, color="white", va="bottom", ha="left", zorder=4.5,
+                clip_on=True, bbox={"boxstyle": "square,pad=0.15", "fc": C_IN, "ec": "none"})
     ax.add_patch(Rectangle((0, 0), W, H, fill=False, edgecolor="black", lw=1.2, zorder=6))
-    ax.set_xlim(-m, W + m)
-    ax.set_ylim(H + m, -m)
-    ax.set_aspect("equal")
-    ax.set_xlabel("u (px)")
-    ax.set_ylabel("v (px)")
+    ax.set(xlim=(-m, W + m), ylim=(H + m, -m), aspect="equal", xlabel="u (px)", ylabel="v (px)")
     ax.set_title(f"camera image plane, {W} x {H} px", fontsize=11)
 
 
@@ -296,7 +291,8 @@ def legend_handles() -> list[Any]:
 
     return [
         Patch(color=C_DRIVE, label="driving lane / junction"),
-        Patch(color=C_WALK, label="sidewalk / crossing"), Patch(fc=C_BLD, ec="#8f7d64", label="building"),
+        Patch(color=C_WALK, label="sidewalk / crossing"),
+        Patch(fc=C_BLD, ec="#8f7d64", label="building"),
         Patch(facecolor=C_CAM, alpha=0.25, edgecolor=C_CAM, ls="--", label="field of view on the ground (to far)"),
         Line2D([], [], color=C_CAM, lw=2.2, alpha=0.6, marker="o", ms=7,
                label="camera path (square: start), pose"),
@@ -314,23 +310,21 @@ def legend_handles() -> list[Any]:
     ]
 
 
-def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out: Path,
-           mode: str = "") -> None:
+def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out: Path) -> None:
     """Draw ``scene`` at frame ``f`` and write the PNG to ``out`` atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     far, near = float(cam_cfg.get("far", 60.0)), float(cam_cfg.get("near", 0.5))
     radius = float(cam_cfg.get("radius", 70.0))
-    fig = plt.figure(figsize=FIG_SIZE, dpi=DPI)
+    fig = Figure(figsize=FIG_SIZE, dpi=DPI)
+    FigureCanvasAgg(fig)  # Agg, with no display and no pyplot state
     left = fig.add_axes((0.045, 0.08, 0.39, 0.82))
     right = fig.add_axes((0.49, 0.30, 0.50, 0.60))
     draw_birdseye(left, scene, f, layers, near, far, radius)
     draw_image(right, scene, f, layers, near, far)
     status = _status(scene, f)
-    cam = f", {mode} camera" if mode else ""
+    cam = f", {cam_cfg['mode']} camera" if "mode" in cam_cfg else ""
     fig.suptitle(
         f"scene {scene.scene_id}  |  map {scene.map}  |  backend {scene.backend}{cam}  |  "
         f"frame {f}/{scene.n_frames - 1} (t = {scene.time[f]:.1f} s)  |  "
@@ -339,20 +333,14 @@ def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out
     )
     fig.legend(handles=legend_handles(), loc="lower left", bbox_to_anchor=(0.49, 0.01), ncol=3,
                fontsize=9, frameon=False, handlelength=2.4, columnspacing=1.6)
-    tmp = ""
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=DPI)
+        fig.savefig(tmp, format="png", dpi=DPI)
         os.replace(tmp, out)
     except OSError as exc:
-        raise SimgenError(
-            f"cannot write --out {out} ({exc.strerror}); choose a writable path"
-        ) from None
+        raise SimgenError(f"cannot write --out {out} ({exc.strerror}); choose a writable path") from None
     finally:
-        plt.close(fig)
-        if tmp and os.path.exists(tmp):
-            os.unlink(tmp)
+        tmp.unlink(missing_ok=True)
 
 
 # -- command line ------------------------------------------------------------------------
@@ -420,7 +408,7 @@ def preview(dataset: Path, scene_index: int, out: Path, frame: int | None = None
     seed = ds.manifest.get("seed", cfg.get("seed"))
     layers = load_map(find_map_dir(dataset, scene.map, seed))
     cam_cfg = cfg.get("camera", {})
-    render(scene, f, layers, cam_cfg, out, mode=str(cam_cfg.get("mode", "")))
+    render(scene, f, layers, cam_cfg, out)
     return out
 
 

@@ -61,7 +61,8 @@ def test_cli_writes_png(dataset: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     img = read_png(out)
     assert img.shape == (800, 1800, 3)
-    colours = np.unique(img.reshape(-1, 3), axis=0)
+    packed = (img[..., 0].astype(np.int32) << 16) | (img[..., 1].astype(np.int32) << 8) | img[..., 2]
+    colours = np.unique(packed)
     assert len(colours) > 50, f"only {len(colours)} colours"
     # Both panels are drawn: neither half of the figure is blank.
     for half in (img[:, :900], img[:, 900:]):
@@ -125,6 +126,33 @@ def test_fov_polygon_matches_in_fov(dataset: Path, static_dataset: Path) -> None
                 np.testing.assert_array_equal(inside[here], want[here])
                 checked += int(want[here].sum())
     assert checked > 0, "no agent was in the field of view: the check checked nothing"
+
+
+def test_fov_polygon_matches_projection(dataset: Path, static_dataset: Path) -> None:
+    """Random ground points fall inside the drawn field of view exactly when they project
+    into the image at a depth in [near, far] (points within 1 cm of an edge are skipped)."""
+    from matplotlib.path import Path as MplPath
+
+    from simgen.camera import project
+
+    rng = np.random.default_rng(0)
+    for root in (dataset, static_dataset):
+        sc = Dataset(root)[0]
+        W, H = sc.image_size
+        P = sc.P[sc.n_frames // 2]
+        poly = preview.fov_ground(P, sc.image_size, 0.5, 60.0)
+        pts = sc.ego_pose[sc.n_frames // 2, :2] + rng.uniform(-80, 80, size=(20000, 2))
+        xyz = np.c_[pts, np.zeros(len(pts))]
+        uv, depth = project(P[None], xyz[None])
+        uv, depth = uv[0], depth[0]
+        with np.errstate(invalid="ignore"):
+            want = (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
+        want &= (depth >= 0.5) & (depth <= 60.0)
+        path = MplPath(poly)
+        near_edge = path.contains_points(pts, radius=0.01) != path.contains_points(pts, radius=-0.01)
+        inside = path.contains_points(pts)
+        assert want.sum() > 500, "too few sample points in view to check anything"
+        np.testing.assert_array_equal(inside[~near_edge], want[~near_edge])
 
 
 def test_find_map_dir(tmp_path: Path) -> None:

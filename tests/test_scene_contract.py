@@ -16,7 +16,7 @@ from simgen.noise import NoiseConfig, draw_scene_noise
 def make_cfg(**camera) -> GeneratorConfig:
     return GeneratorConfig(
         n=2,
-        frames=40,
+        frames=50,
         scenes_per_sim=2,
         traffic=TrafficConfig(warmup=150.0),
         camera=CameraConfig(**camera),
@@ -48,28 +48,33 @@ def generated(request, tmp_path_factory):
 def test_scenes_have_agents_of_both_kinds_and_some_in_sight(generated):
     _, _, scenes, _ = generated
     types = set(np.concatenate([s.agent_type for s in scenes]).tolist())
-    assert {"pedestrian", "vehicle"} <= types
+    assert "pedestrian" in types and types & {"vehicle", "truck", "bus", "bicycle"}
+    assert types <= {"pedestrian", "vehicle", "truck", "bus", "bicycle"}
     assert sum(int(s.visible.sum()) for s in scenes) > 0
     assert sum(int((s.present & ~s.visible).sum()) for s in scenes) > 0
 
 
 def test_reprojection_with_stored_P_reproduces_pixels(generated):
     _, _, _, read = generated
+    checked_points = checked_boxes = 0
     for s in read:
         m = s.present & (s.depth > 0)
         t, i = np.nonzero(m)
         hom = np.einsum("mij,mj->mi", s.P[t], np.column_stack([s.pos[t, i], np.ones(len(t))]))
         uv = hom[:, :2] / hom[:, 2:3]
-        assert np.abs(uv - s.center2d[t, i]).max() < 1e-6
+        np.testing.assert_array_less(np.abs(uv - s.center2d[t, i]), 1e-6)
         np.testing.assert_allclose(hom[:, 2], s.depth[t, i], atol=1e-9)
+        checked_points += len(t)
         # The box: min/max of the projected 3D box corners, from the stored size and heading.
         ok = np.isfinite(s.box2d[t, i]).all(axis=1)
         t, i = t[ok], i[ok]
         corners = cam.box_corners(s.pos[t, i], s.heading[t, i], s.size[i])  # (M, 8, 3)
         h = np.einsum("mij,mkj->mki", s.P[t][:, :, :3], corners) + s.P[t][:, None, :, 3]
         cu, cv = h[..., 0] / h[..., 2], h[..., 1] / h[..., 2]
-        box = np.column_stack([cu.min(1), cv.min(1), cu.max(1), cv.max(1)])
-        assert np.abs(box - s.box2d[t, i]).max() < 1e-6
+        box = np.column_stack([cu.min(1), cv.min(1), cu.max(1), cv.max(1)]).reshape(-1, 4)
+        np.testing.assert_array_less(np.abs(box - s.box2d[t, i]), 1e-6)
+        checked_boxes += len(t)
+    assert checked_points > 100 and checked_boxes > 100
 
 
 def test_stored_P_is_K_times_extrinsic_from_the_pose(generated):

@@ -79,6 +79,8 @@ def _netgenerate_args(cfg: MapConfig, seed: int) -> list[str]:
         "true",
         "--tls.guess",
         "true",
+        "--tls.cycle.time",
+        "50",  # s; SUMO's 90 s default leaves an ego waiting at red for whole scenes
         "--no-turnarounds",
         "true",
         "--seed",

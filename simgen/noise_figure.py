@@ -1,0 +1,127 @@
+"""The README's noise figure: one agent's exact track with each noise type drawn over it.
+
+``python -m simgen.noise_figure --out docs/noise.png [--dataset DIR] [--seed S]``;
+``python -m simgen.preview --noise-figure`` calls :func:`plot_noise_types` too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from simgen.errors import SimgenError, cli_errors
+from simgen.noise import PRESETS, GpsNoise, NoiseContext
+
+# (title, device spec) of each panel; parameters in metres and seconds.
+PANELS: tuple[tuple[str, list[dict]], ...] = (
+    ("white  σ 1.5 m", [{"type": "white", "sigma": 1.5}]),
+    ("Gauss-Markov  σ 3 m, τ 60 s", [{"type": "gauss_markov", "sigma": 3.0, "tau": 60.0}]),
+    ("drift  0.6 m/√s", [{"type": "drift", "sigma": 0.6}]),
+    ("spikes  0.05/s, 10 m, 1 s", [{"type": "spike", "rate": 0.05, "magnitude": 10.0, "duration": 1.0}]),
+    ("dropout  20 %, 3 s bursts", [{"type": "white", "sigma": 0.5},
+                                   {"type": "dropout", "fraction": 0.2, "burst": 3.0}]),
+    ("1 Hz fixes held (nearest)", [{"type": "gauss_markov", "sigma": 1.5, "tau": 20.0},
+                                   {"type": "lowrate", "hz": 1.0, "mode": "nearest"}]),
+    ("1 Hz fixes interpolated", [{"type": "gauss_markov", "sigma": 1.5, "tau": 20.0},
+                                 {"type": "lowrate", "hz": 1.0, "mode": "interp"}]),
+    ("preset phone", PRESETS["phone"]),
+)
+
+
+def walking_track(seconds: float = 60.0, fps: float = 10.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A synthetic pedestrian: (T, 2) positions in metres at 1.3 m/s with gentle turns, and
+    (T,) times in seconds."""
+    rng = np.random.default_rng(seed)
+    T = int(seconds * fps)
+    turn = np.convolve(rng.normal(0, 0.08, T), np.ones(30) / 30, mode="same")
+    heading = np.cumsum(turn)
+    step = 1.3 / fps * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    return np.cumsum(step, axis=0), np.arange(T) / fps
+
+
+def _dataset_track(dataset: str | Path) -> tuple[np.ndarray, np.ndarray, str]:
+    from simgen.dataset import Dataset
+
+    ds = Dataset(dataset)
+    best: tuple[int, np.ndarray, np.ndarray, str] | None = None
+    for k in range(min(len(ds), 4)):
+        sc = ds[k]
+        for i in np.flatnonzero(sc.agent_type == "pedestrian"):
+            n = int(sc.present[:, i].sum())
+            if best is None or n > best[0]:
+                keep = sc.present[:, i]
+                best = (n, sc.pos[keep, i, :2], sc.time[keep], f"scene {sc.scene_id}, {sc.agent_id[i]}")
+    if best is None or best[0] < 2:
+        raise SimgenError(f"no pedestrian track in the first scenes of {dataset}; omit --dataset")
+    return best[1], best[2], best[3]
+
+
+def plot_noise_types(out: str | Path, seed: int = 0, dataset: str | Path | None = None) -> Path:
+    """Draw the exact track of one pedestrian with each noise type over it; save a PNG.
+
+    Args:
+        out: PNG path (folders are made); seed: the noise seed; dataset: take the longest
+            pedestrian track from the dataset's first scenes (default: a synthetic 60 s walk).
+
+    Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if dataset is None:
+        xy, time = walking_track(seed=seed)
+        source = "synthetic walk, 60 s at 10 Hz"
+    else:
+        xy, time, source = _dataset_track(dataset)
+    dt = float(np.median(np.diff(time)))
+    pos = xy[:, None, :]
+    present = np.ones(pos.shape[:2], dtype=bool)
+    ctx = NoiseContext(pos, present, time, dt)
+    cols = 4
+    rows = -(-len(PANELS) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.8 * rows), squeeze=False)
+    pad = 8.0
+    lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
+    for ax, (title, spec) in zip(axes.ravel(), PANELS, strict=False):
+        d = GpsNoise.from_spec(spec).draw(ctx, np.random.default_rng([seed, 1]))
+        g, v = d.gps[:, 0], d.valid[:, 0]
+        ax.plot(xy[:, 0], xy[:, 1], color="black", lw=1.6, label="exact")
+        ax.plot(np.where(v, g[:, 0], np.nan), np.where(v, g[:, 1], np.nan), color="tab:red", lw=0.9,
+                label="noisy fix")
+        if (~v).any():
+            ax.plot(g[~v, 0], g[~v, 1], ".", color="tab:gray", ms=2, label="no fix (dropout)")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+    for ax in axes.ravel()[len(PANELS):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"Positioning noise types over one pedestrian's exact track (metres; {source})", fontsize=11)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+@cli_errors
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m simgen.noise_figure", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("docs/noise.png"), help="PNG path (default docs/noise.png)")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--dataset", type=Path, default=None, help="take the track from this dataset (default: synthetic)")
+    a = p.parse_args(argv)
+    print(plot_noise_types(a.out, seed=a.seed, dataset=a.dataset))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
