@@ -45,13 +45,18 @@ MAG_FIELD_ENU = (-4.4, 19.6, -46.8)
 IMU_STREAM = 0x494D55  # the IMU's generator stream: [seed, IMU_STREAM]
 
 IMU_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("acc", ("x", "y", "z")), ("grav", ("x", "y", "z")), ("lin", ("x", "y", "z")),
-    ("quat", ("w", "x", "y", "z")), ("mag", ("x", "y", "z")), ("gyro", ("x", "y", "z")),
+    ("acc", ("x", "y", "z")),
+    ("grav", ("x", "y", "z")),
+    ("lin", ("x", "y", "z")),
+    ("quat", ("w", "x", "y", "z")),
+    ("mag", ("x", "y", "z")),
+    ("gyro", ("x", "y", "z")),
 )
 IMU_COLUMNS: tuple[str, ...] = tuple(f"imu_{g}_{a}" for g, axes in IMU_GROUPS for a in axes)
 _START = {g: IMU_COLUMNS.index(f"imu_{g}_{axes[0]}") for g, axes in IMU_GROUPS}
 OST_ORDER: tuple[int, ...] = tuple(
-    IMU_COLUMNS.index(f"imu_{g}_{a}") for g in ("grav", "lin", "quat", "mag", "gyro", "acc")
+    IMU_COLUMNS.index(f"imu_{g}_{a}")
+    for g in ("grav", "lin", "quat", "mag", "gyro", "acc")
     for a in dict(IMU_GROUPS)[g]
 )
 CHANNELS = ("accel", "gyro", "mag", "orientation")
@@ -63,13 +68,21 @@ IMU_PRESETS: dict[str, dict[str, Any]] = {
     # residual bias; magnetometer 0.5 µT noise, 2 µT residual hard iron; fused heading
     # off by a few degrees, wandering over a minute.
     "phone": {
-        "accel": [{"type": "white", "sigma": 0.02}, {"type": "bias", "sigma": 0.05},
-                  {"type": "gauss_markov", "sigma": 0.01, "tau": 300.0}],
-        "gyro": [{"type": "white", "sigma": 0.002}, {"type": "bias", "sigma": 0.005},
-                 {"type": "gauss_markov", "sigma": 0.001, "tau": 300.0}],
+        "accel": [
+            {"type": "white", "sigma": 0.02},
+            {"type": "bias", "sigma": 0.05},
+            {"type": "gauss_markov", "sigma": 0.01, "tau": 300.0},
+        ],
+        "gyro": [
+            {"type": "white", "sigma": 0.002},
+            {"type": "bias", "sigma": 0.005},
+            {"type": "gauss_markov", "sigma": 0.001, "tau": 300.0},
+        ],
         "mag": [{"type": "white", "sigma": 0.5}, {"type": "bias", "sigma": 2.0}],
-        "orientation": [{"type": "white", "sigma": 0.002},
-                        {"type": "gauss_markov", "sigma": 0.03, "tau": 60.0}],
+        "orientation": [
+            {"type": "white", "sigma": 0.002},
+            {"type": "gauss_markov", "sigma": 0.03, "tau": 60.0},
+        ],
         "dropout": [],
     },
     # Automotive MEMS IMU (ST ASM330LHH / Bosch SMI230 class), fused with wheel odometry.
@@ -126,14 +139,19 @@ class ImuConfig:
                 raise SimgenError(f"IMU {key}: expected a list of noise models, got {items!r}")
             models = tuple(model_from_spec(s) for s in items)
             for m in models:
-                ok = isinstance(m, Dropout) if key == "dropout" else (
-                    isinstance(m, AdditiveModel) and not isinstance(m, Nlos))
+                ok = (
+                    isinstance(m, Dropout)
+                    if key == "dropout"
+                    else (isinstance(m, AdditiveModel) and not isinstance(m, Nlos))
+                )
                 if not ok:
                     raise SimgenError(f"IMU {key}: noise type {m.type!r} cannot be used here")
             groups[key] = models
         field = spec.get("field", MAG_FIELD_ENU)
         if len(field) != 3 or not np.all(np.isfinite(np.asarray(field, dtype=float))):
-            raise SimgenError(f"IMU field must be 3 finite numbers (east, north, up µT), got {field!r}")
+            raise SimgenError(
+                f"IMU field must be 3 finite numbers (east, north, up µT), got {field!r}"
+            )
         return cls(**groups, field=tuple(float(f) for f in field))  # type: ignore[arg-type]
 
 
@@ -146,9 +164,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def kinematics(
-    pos_xy: np.ndarray, heading: np.ndarray, dt: float
-) -> tuple[np.ndarray, np.ndarray]:
+def kinematics(pos_xy: np.ndarray, heading: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """World acceleration (T, N, 2) m/s² and yaw rate (T, N) rad/s from exact tracks.
 
     ``pos_xy`` (T, N, 2) metres and ``heading`` (T, N) rad, NaN where absent. See the
@@ -167,14 +183,20 @@ def kinematics(
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
 
 
-def _draw(models: tuple[NoiseModel, ...], shape: tuple[int, int], dt: float,
-          rng: np.random.Generator) -> np.ndarray:
+def _draw(
+    models: tuple[NoiseModel, ...], shape: tuple[int, int], dt: float, rng: np.random.Generator
+) -> np.ndarray:
     out = np.zeros((*shape, 3))
     for m, g in zip(models, rng.spawn(len(models)), strict=True):
         out += m.sample(shape[0], shape[1], dt, g, dim=3)  # type: ignore[attr-defined]
@@ -182,8 +204,12 @@ def _draw(models: tuple[NoiseModel, ...], shape: tuple[int, int], dt: float,
 
 
 def synth_imu(
-    pos_xy: np.ndarray, heading: np.ndarray, present: np.ndarray, dt: float,
-    cfg: ImuConfig, rng: np.random.Generator,
+    pos_xy: np.ndarray,
+    heading: np.ndarray,
+    present: np.ndarray,
+    dt: float,
+    cfg: ImuConfig,
+    rng: np.random.Generator,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The 19 IMU channels (T, N, 19) in :data:`IMU_COLUMNS` order and ``imu_valid`` (T, N).
 
@@ -196,8 +222,14 @@ def synth_imu(
     acc_w, rate = kinematics(pos_xy, heading, dt)
     h = np.where(present, heading, 0.0)
     c, s = np.cos(h), np.sin(h)
-    lin = np.stack([c * acc_w[..., 0] + s * acc_w[..., 1],
-                    -s * acc_w[..., 0] + c * acc_w[..., 1], np.zeros((T, N))], axis=-1)
+    lin = np.stack(
+        [
+            c * acc_w[..., 0] + s * acc_w[..., 1],
+            -s * acc_w[..., 0] + c * acc_w[..., 1],
+            np.zeros((T, N)),
+        ],
+        axis=-1,
+    )
     gens = rng.spawn(5)
     acc = lin + np.array([0.0, 0.0, GRAVITY]) + _draw(cfg.accel, (T, N), dt, gens[0])
     gyro = np.stack([np.zeros((T, N)), np.zeros((T, N)), rate], axis=-1)
@@ -213,8 +245,9 @@ def synth_imu(
         q = _quat_mul(q, np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis], axis=-1))
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
     qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    grav = GRAVITY * np.stack([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx),
-                               1 - 2 * (qx * qx + qy * qy)], axis=-1)
+    grav = GRAVITY * np.stack(
+        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)], axis=-1
+    )
     out = np.concatenate([acc, grav, acc - grav, q, mag, gyro], axis=-1)
     valid = present.copy()
     for m, g in zip(cfg.dropout, gens[4].spawn(len(cfg.dropout)), strict=True):

@@ -40,6 +40,7 @@ from simgen.noise_models import (  # noqa: F401  (re-exported)
     WhiteGaussian,
     model_from_spec,
 )
+from simgen.noise_presets import DEFAULT_BY_TYPE, PRESETS  # noqa: F401  (re-exported)
 
 
 # -- low-rate fixes --------------------------------------------------------------------
@@ -57,8 +58,9 @@ def resample_fixes(
         pair ``(xy (T, N, 2), valid (T, N))``.
     """
     T, N = present.shape
-    k = np.floor(time * hz + 1e-6)
-    k_prev = np.floor(np.concatenate([[time[0] - dt], time[:-1]]) * hz + 1e-6) if T else k
+    rel = time - time[0] if T else time  # epochs count from the scene's first frame
+    k = np.floor(rel * hz + 1e-6)
+    k_prev = np.floor(np.concatenate([[-dt], rel[:-1]]) * hz + 1e-6) if T else k
     epoch = (k > k_prev)[:, None] & present
     lonely = present.any(axis=0) & ~epoch.any(axis=0)
     epoch[present.argmax(axis=0)[lonely], np.flatnonzero(lonely)] = True
@@ -68,7 +70,7 @@ def resample_fixes(
     p = np.where(prev >= 0, prev, nxt).clip(0, max(T - 1, 0))
     n = np.where(nxt < T, nxt, prev).clip(0, max(T - 1, 0))
     tp, tn, tc = time[p], time[n], time[:, None]
-    near = np.where(tc - tp <= tn - tc, p, n)
+    near = np.where(tc - tp <= tn - tc + 1e-9, p, n)  # a tie takes the earlier fix
 
     def at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
         return np.take_along_axis(a, idx[..., None] if a.ndim == 3 else idx, axis=0)
@@ -138,8 +140,12 @@ class GpsNoise:
         return DeviceDraw(gps, gv, error, r["epoch"], r["nearest"], r["interp"])
 
     def apply(
-        self, pos_xy: np.ndarray, dt: float, rng: np.random.Generator,
-        present: np.ndarray | None = None, time: np.ndarray | None = None,
+        self,
+        pos_xy: np.ndarray,
+        dt: float,
+        rng: np.random.Generator,
+        present: np.ndarray | None = None,
+        time: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Noisy fixes for exact positions ``pos_xy`` (T, N, 2) at frame spacing ``dt`` s.
 
@@ -158,62 +164,6 @@ class GpsNoise:
         if not isinstance(spec, list):
             raise SimgenError(f"a device's noise spec must be a list of models, got {spec!r}")
         return cls(tuple(model_from_spec(s) for s in spec))
-
-
-# -- presets ---------------------------------------------------------------------------
-# Figures are per axis (1 sigma) in metres unless stated. For a 2D Gaussian error of
-# sigma per axis, CEP (50 %) = 1.18 sigma and the 95 % radius = 2.45 sigma.
-PRESETS: dict[str, list[dict[str, Any]]] = {
-    # Smartphone GNSS carried by a pedestrian, delivered at 1 Hz. Phones reach 4.9 m (95 %)
-    # under open sky (van Diggelen & Enge, ION GNSS+ 2015) and 5-10 m median in cities
-    # (Zandbergen & Barbeau, J. Navigation 64, 2011; Merry & Bettinger, PLoS ONE 14, 2019);
-    # Vi-Fi's phones show errors of a few metres that wander slowly. Hence a Gauss-Markov
-    # bias (3 m, tau 60 s as in PX4's simulated GPS) over 0.8 m jitter (95 % ~ 7.6 m), rare
-    # multipath jumps, short outages, and Android's 1 Hz fixes held to the frame rate.
-    "phone": [
-        {"type": "white", "sigma": 0.8},
-        {"type": "gauss_markov", "sigma": 3.0, "tau": 60.0},
-        {"type": "spike", "rate": 0.01, "magnitude": 8.0, "duration": 2.0},
-        {"type": "dropout", "fraction": 0.01, "burst": 3.0, "loss_good": 0.0, "loss_bad": 1.0},
-        {"type": "lowrate", "hz": 1.0, "mode": "nearest"},
-    ],
-    # The phone among buildings: adds the building-aware NLOS error (needs a map).
-    "phone-urban": [
-        {"type": "white", "sigma": 0.8},
-        {"type": "gauss_markov", "sigma": 3.0, "tau": 60.0},
-        {"type": "nlos", "reach": 15.0, "bias": 8.0, "sigma": 3.0, "n_sats": 8},
-        {"type": "dropout", "fraction": 0.02, "burst": 3.0, "loss_good": 0.0, "loss_bad": 1.0},
-        {"type": "lowrate", "hz": 1.0, "mode": "nearest"},
-    ],
-    # Automotive GNSS receiver at the frame rate (u-blox M8: CEP 2.0 m with SBAS, up to
-    # 10 Hz): 1-2 m, correlated (Gauss-Markov 1.2 m, tau 60 s, CEP ~1.5 m), rare outages.
-    "vehicle-gnss": [
-        {"type": "white", "sigma": 0.3},
-        {"type": "gauss_markov", "sigma": 1.2, "tau": 60.0},
-        {"type": "dropout", "fraction": 0.005, "burst": 2.0, "loss_good": 0.0, "loss_bad": 1.0},
-    ],
-    # RTK fix: centimetres (u-blox ZED-F9P: 0.01 m + 1 ppm CEP).
-    "rtk": [
-        {"type": "white", "sigma": 0.01},
-        {"type": "gauss_markov", "sigma": 0.01, "tau": 30.0},
-    ],
-    # Lidar box centres (JRDB-like): small per-frame jitter of the box fit (5 cm) and a
-    # slowly varying 3 cm offset of the annotation; VLP-16 range accuracy is +-3 cm.
-    "lidar": [
-        {"type": "white", "sigma": 0.05},
-        {"type": "gauss_markov", "sigma": 0.03, "tau": 2.0},
-    ],
-    "clean": [],
-}
-
-# Which preset each agent type gets unless the run overrides it.
-DEFAULT_BY_TYPE: dict[str, str] = {
-    "pedestrian": "phone",
-    "bicycle": "phone",
-    "vehicle": "vehicle-gnss",
-    "bus": "vehicle-gnss",
-    "truck": "vehicle-gnss",
-}
 
 
 _DEVICES: dict[str, GpsNoise] = {}
@@ -239,8 +189,12 @@ def resolve_device(spec: str | list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 # Extra track columns drawn by the noise (renoise replaces exactly these).
 LOW_RATE_COLUMNS: tuple[tuple[str, str], ...] = (
-    ("gps_fix", "bool"), ("gps_nearest_x", "float64"), ("gps_nearest_y", "float64"),
-    ("gps_nearest_valid", "bool"), ("gps_interp_x", "float64"), ("gps_interp_y", "float64"),
+    ("gps_fix", "bool"),
+    ("gps_nearest_x", "float64"),
+    ("gps_nearest_y", "float64"),
+    ("gps_nearest_valid", "bool"),
+    ("gps_interp_x", "float64"),
+    ("gps_interp_y", "float64"),
     ("gps_interp_valid", "bool"),
 )
 
@@ -298,8 +252,9 @@ class NoiseConfig:
     @classmethod
     def from_resolved(cls, d: dict[str, Any]) -> NoiseConfig:
         """Inverse of :meth:`resolved` (also reads the scenes table's ``noise`` JSON)."""
-        return cls(by_type=dict(d["by_type"]), default=d["default"], imu=d.get("imu"),
-                   sweep=d.get("sweep"))
+        return cls(
+            by_type=dict(d["by_type"]), default=d["default"], imu=d.get("imu"), sweep=d.get("sweep")
+        )
 
 
 def parse_noise_spec(text: str, base: NoiseConfig | None = None) -> NoiseConfig:
@@ -326,8 +281,12 @@ def parse_noise_spec(text: str, base: NoiseConfig | None = None) -> NoiseConfig:
             raise SimgenError(
                 f"--noise JSON has unknown key(s) {sorted(unknown)}; use by_type, default, imu"
             )
-        cfg = NoiseConfig(by_type=d.get("by_type", {}), default=d.get("default", "vehicle-gnss"),
-                          imu=d.get("imu"), sweep=d.get("sweep"))
+        cfg = NoiseConfig(
+            by_type=d.get("by_type", {}),
+            default=d.get("default", "vehicle-gnss"),
+            imu=d.get("imu"),
+            sweep=d.get("sweep"),
+        )
     elif "=" in text:
         by_type, default, imu = dict(DEFAULT_BY_TYPE), "vehicle-gnss", None
         for item in text.split(","):
@@ -383,7 +342,8 @@ def draw_noise(
         pos_xy: (T, N, 2) exact positions, metres (NaN where absent); agent_type: (N,) str;
         dt: frame spacing, s; seed: the scene's noise seed; present: (T, N) bool (default:
         where ``pos_xy`` is finite); heading: (T, N) rad, needed for the IMU; time: (T,) s
-        simulation time (default ``arange(T) * dt``), fixes the low-rate epochs;
+        simulation time (default ``arange(T) * dt``): low-rate epochs count from
+        ``time[0]`` and interpolation weights use it;
         buildings: a BuildingIndex for the NLOS model, or None.
     """
     T, N, _ = pos_xy.shape
@@ -393,8 +353,9 @@ def draw_noise(
     gps = np.full((T, N, 2), np.nan)
     valid = np.zeros((T, N), dtype=bool)
     error = np.zeros((T, N, 2))
-    extras = {name: np.zeros((T, N), bool) if k == "bool" else np.full((T, N), np.nan)
-              for name, k in cols}
+    extras = {
+        name: np.zeros((T, N), bool) if k == "bool" else np.full((T, N), np.nan) for name, k in cols
+    }
     low = config.has_low_rate
     for name in sorted(set(np.asarray(agent_type).tolist())):
         idx = np.flatnonzero(agent_type == name)

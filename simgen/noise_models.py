@@ -162,9 +162,9 @@ def ar1(x: np.ndarray, phi: float) -> np.ndarray:
     out = np.empty_like(x)
     carry = np.zeros_like(x[0])
     for s in range(0, len(x), block):
-        blk = x[s:s + block]
+        blk = x[s : s + block]
         p = (phi ** np.arange(len(blk))).reshape((-1,) + (1,) * (x.ndim - 1))
-        out[s:s + block] = p * (phi * carry + np.cumsum(blk / p, axis=0))
+        out[s : s + block] = p * (phi * carry + np.cumsum(blk / p, axis=0))
         carry = out[s + len(blk) - 1]
     return out
 
@@ -220,11 +220,14 @@ class Spikes(AdditiveModel):
         direction = rng.normal(size=(n_frames, n_agents, dim))
         direction /= np.linalg.norm(direction, axis=2, keepdims=True) + 1e-300
         start = np.where(onset[..., None], self.magnitude * direction, 0.0)
-        step = start.copy()
         n = self.frames(dt)
-        if n < n_frames:
-            step[n:] -= start[:-n]  # each spike ends n frames after it starts
-        return np.cumsum(step, axis=0)
+        total = np.cumsum(start, axis=0)
+        count = np.cumsum(onset, axis=0)
+        if n < n_frames:  # each spike ends n frames after it starts
+            total[n:] -= np.cumsum(start, axis=0)[:-n]
+            count[n:] -= np.cumsum(onset, axis=0)[:-n]
+        total[count == 0] = 0.0  # exactly zero between spikes
+        return total
 
 
 @dataclass(frozen=True)
@@ -311,7 +314,9 @@ class Dropout(NoiseModel):
             )
         return p_gb, p_bg
 
-    def valid(self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+    def valid(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator
+    ) -> np.ndarray:
         """Draw the fix mask (n_frames, n_agents) bool: True where the device has a fix."""
         p_gb, p_bg = self.transition(dt)
         u = rng.random((n_frames, n_agents))
@@ -340,9 +345,9 @@ LOW_RATE_MODES = ("hold", "nearest", "interp")
 class LowRate(NoiseModel):
     """Fixes at ``hz`` brought to the frame rate by ``mode``: hold, nearest or interp.
 
-    Fix epochs are the first frame at or after each multiple of ``1 / hz`` s of simulation
-    time (where the agent is present; an agent present for less than one period gets one fix
-    at its first frame). A fix is the exact position plus the drawn error at its epoch.
+    Fix epochs are the scene's first frame and the first frame at or after each further
+    multiple of ``1 / hz`` s (where the agent is present; an agent present for less than one
+    period gets one fix at its first frame). A fix is the exact position plus the drawn error at its epoch.
     ``hold`` repeats the last fix (causal, zero-order hold); ``nearest`` takes the fix
     nearest in time (Vi-Fi's ``nearst_gps``); ``interp`` interpolates linearly in time
     between the fixes before and after (Vi-Fi's ``interl_gps``; non-causal), holding the
@@ -363,7 +368,8 @@ class LowRate(NoiseModel):
 
 
 NOISE_TYPES: dict[str, type[NoiseModel]] = {
-    cls.type: cls for cls in (WhiteGaussian, Bias, GaussMarkov, Drift, Spikes, Nlos, Dropout, LowRate)
+    cls.type: cls
+    for cls in (WhiteGaussian, Bias, GaussMarkov, Drift, Spikes, Nlos, Dropout, LowRate)
 }
 
 

@@ -37,7 +37,15 @@ import pyarrow.parquet as pq
 
 from simgen import __version__, seeds
 from simgen.build import to_latlon
-from simgen.dataset import MANIFEST, TABLES, Dataset, read_manifest, sha256, shard_name, write_json_atomic
+from simgen.dataset import (
+    MANIFEST,
+    TABLES,
+    Dataset,
+    read_manifest,
+    sha256,
+    shard_name,
+    write_json_atomic,
+)
 from simgen.errors import SimgenError, cli_errors
 from simgen.noise import NoiseConfig, draw_noise, is_noise_column, parse_noise_spec
 
@@ -58,7 +66,9 @@ def resolve_noise(noise: Any, base: NoiseConfig) -> NoiseConfig:
     if isinstance(noise, NoiseConfig):
         noise.resolved()
         return noise
-    raise SimgenError(f"noise must be a spec string, a SweepSetting or a NoiseConfig, got {noise!r}")
+    raise SimgenError(
+        f"noise must be a spec string, a SweepSetting or a NoiseConfig, got {noise!r}"
+    )
 
 
 def _prepare_out(src: Path, out: Path, overwrite: bool) -> None:
@@ -68,7 +78,9 @@ def _prepare_out(src: Path, out: Path, overwrite: bool) -> None:
         raise SimgenError(f"--out {out} is a file, not a folder; choose a folder path")
     if out.is_dir() and any(out.iterdir()):
         if not overwrite:
-            raise SimgenError(f"--out {out} is not empty; pass --overwrite to replace the dataset there")
+            raise SimgenError(
+                f"--out {out} is not empty; pass --overwrite to replace the dataset there"
+            )
         read_manifest(out)  # refuse to delete anything that is not ours
         for name in (*TABLES, "maps"):
             shutil.rmtree(out / name, ignore_errors=True)
@@ -77,7 +89,9 @@ def _prepare_out(src: Path, out: Path, overwrite: bool) -> None:
         for name in TABLES:
             (out / name).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise SimgenError(f"cannot write to --out {out} ({exc.strerror}); choose a writable folder") from None
+        raise SimgenError(
+            f"cannot write to --out {out} ({exc.strerror}); choose a writable folder"
+        ) from None
 
 
 def _link(src: Path, dst: Path) -> None:
@@ -112,7 +126,9 @@ class _Maps:
 
     def projection(self, name: str) -> str:
         if name not in self.proj:
-            raise SimgenError(f"map {name!r} is missing from the dataset's maps folder; regenerate the dataset")
+            raise SimgenError(
+                f"map {name!r} is missing from the dataset's maps folder; regenerate the dataset"
+            )
         return self.proj[name]
 
     def buildings(self, name: str) -> Any:
@@ -144,7 +160,9 @@ def renoise_shard(
     sid = tracks["scene_id"].to_numpy()
     frame = tracks["frame"].to_numpy().astype(np.int64)
     ids = pc.dictionary_encode(tracks["agent_id"]).combine_chunks()
-    id_rank = np.argsort(np.argsort(np.asarray(ids.dictionary.to_pylist(), dtype=object), kind="stable"))
+    id_rank = np.argsort(
+        np.argsort(np.asarray(ids.dictionary.to_pylist(), dtype=object), kind="stable")
+    )
     agent = id_rank[ids.indices.to_numpy()]
     kinds = pc.dictionary_encode(tracks["agent_type"]).combine_chunks()
     kind_names = np.asarray(kinds.dictionary.to_pylist(), dtype=object)
@@ -183,9 +201,17 @@ def renoise_shard(
         if seed is None and "seed" not in old:
             raise SimgenError(f"scene {s} records no noise seed; pass --seed to draw new ones")
         s_seed = seeds.noise_seed(seed, s) if seed is not None else int(old["seed"])
-        d = draw_noise(pos, kind_names[kind[rows][first]], 1.0 / float(row["fps"]), cfg, s_seed,
-                       present=present, heading=head, time=t_time,
-                       buildings=maps.buildings(row["map"]) if nlos else None)
+        d = draw_noise(
+            pos,
+            kind_names[kind[rows][first]],
+            1.0 / float(row["fps"]),
+            cfg,
+            s_seed,
+            present=present,
+            heading=head,
+            time=t_time,
+            buildings=maps.buildings(row["map"]) if nlos else None,
+        )
         gps[rows] = d.gps[t, inv]
         valid[rows] = d.gps_valid[t, inv]
         for c in extras:
@@ -197,7 +223,13 @@ def renoise_shard(
         sel = map_of_row == name
         latlon[sel] = to_latlon(gps[sel], maps.projection(name))
 
-    new = {"gps_x": gps[:, 0], "gps_y": gps[:, 1], "gps_valid": valid, "lat": latlon[:, 0], "lon": latlon[:, 1]}
+    new = {
+        "gps_x": gps[:, 0],
+        "gps_y": gps[:, 1],
+        "gps_valid": valid,
+        "lat": latlon[:, 0],
+        "lon": latlon[:, 1],
+    }
     arrays, fields = [], []
     for f in tracks.schema:
         if f.name in new:
@@ -212,14 +244,26 @@ def renoise_shard(
         fields.append(pa.field(c, arrays[-1].type))
     new_tracks = pa.Table.from_arrays(arrays, schema=pa.schema(fields))
     i = scenes.schema.get_field_index("noise")
-    new_scenes = scenes.set_column(i, scenes.schema.field(i), pa.array(noise_json, type=pa.string()))
+    new_scenes = scenes.set_column(
+        i, scenes.schema.field(i), pa.array(noise_json, type=pa.string())
+    )
     return new_scenes, new_tracks
 
 
 def _write(table: pa.Table, final: Path) -> None:
+    """Write ``table`` to ``final`` via a temporary name. Dictionary encoding only for the
+    string columns: on float columns it costs 3x the time and makes files larger."""
     tmp = final.with_name(f".{final.name}.tmp")
+    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
     try:
-        pq.write_table(table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20)
+        pq.write_table(
+            table,
+            tmp,
+            compression="zstd",
+            compression_level=1,
+            row_group_size=1 << 20,
+            use_dictionary=strings,
+        )
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -227,7 +271,10 @@ def _write(table: pa.Table, final: Path) -> None:
 
 
 def renoise(
-    dataset: str | os.PathLike, out: str | os.PathLike, noise: Any = None, seed: int | None = None,
+    dataset: str | os.PathLike,
+    out: str | os.PathLike,
+    noise: Any = None,
+    seed: int | None = None,
     overwrite: bool = False,
 ) -> dict[str, Any]:
     """Write ``out``: the dataset ``dataset`` with its noise redrawn; returns the new manifest.
@@ -240,7 +287,9 @@ def renoise(
     ds = Dataset(src)
     manifest = ds.manifest
     if not manifest.get("complete"):
-        raise SimgenError(f"{src} is incomplete; finish it with `python -m simgen.generate --resume` first")
+        raise SimgenError(
+            f"{src} is incomplete; finish it with `python -m simgen.generate --resume` first"
+        )
     if noise is None and seed is None:
         raise SimgenError("nothing to redraw: pass --noise SPEC, --seed S or both")
     cfg = resolve_noise(noise, NoiseConfig.from_resolved(manifest["config"]["noise"]))
@@ -248,10 +297,18 @@ def renoise(
     if (src / "maps").is_dir():
         _link_tree(src / "maps", out / "maps")
     maps = _Maps(out / "maps")
-    new_manifest = {**manifest, "config": {**manifest["config"], "noise": cfg.resolved()},
-                    "shards": [], "complete": False,
-                    "renoise": {"source": str(src), "seed": seed, "simgen": __version__,
-                                "source_noise": manifest["config"]["noise"]}}
+    new_manifest = {
+        **manifest,
+        "config": {**manifest["config"], "noise": cfg.resolved()},
+        "shards": [],
+        "complete": False,
+        "renoise": {
+            "source": str(src),
+            "seed": seed,
+            "simgen": __version__,
+            "source_noise": manifest["config"]["noise"],
+        },
+    }
     write_json_atomic(out / MANIFEST, new_manifest)
     for rec in sorted(manifest["shards"], key=lambda r: r["chunk"]):
         tables = ds.shard_tables(rec)
@@ -261,7 +318,11 @@ def renoise(
         for table_name, table in (("scenes", scenes), ("tracks", tracks)):
             final = out / table_name / name
             _write(table, final)
-            files[table_name] = {"path": f"{table_name}/{name}", "rows": table.num_rows, "sha256": sha256(final)}
+            files[table_name] = {
+                "path": f"{table_name}/{name}",
+                "rows": table.num_rows,
+                "sha256": sha256(final),
+            }
         frames = out / "frames" / name
         tmp = frames.with_name(f".{name}.tmp")
         tmp.unlink(missing_ok=True)
@@ -281,12 +342,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("dataset", type=Path, help="source dataset folder (made by simgen.generate)")
     p.add_argument("--out", type=Path, required=True, help="new dataset folder")
-    p.add_argument("--noise", default=None,
-                   help="noise: a preset (phone, phone-urban, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... "
-                        "(keys: agent types, default, imu), JSON, or sweep:MODE:TYPE:STRENGTH; "
-                        "default: the dataset's own")
-    p.add_argument("--seed", type=int, default=None,
-                   help="noise run seed: scene k gets noise_seed(SEED, k) (default: keep each scene's seed)")
+    p.add_argument(
+        "--noise",
+        default=None,
+        help="noise: a preset (phone, phone-urban, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... "
+        "(keys: agent types, default, imu), JSON, or sweep:MODE:TYPE:STRENGTH; "
+        "default: the dataset's own",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="noise run seed: scene k gets noise_seed(SEED, k) (default: keep each scene's seed)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     p.add_argument("--quiet", action="store_true", help="no summary line")
     return p.parse_args(argv)

@@ -59,18 +59,24 @@ MODALITIES = ("phone", "gnss", "imu")
 # cross_mixed: phones wander and drop out, vehicle receivers jump with multipath, the IMU
 # gets sensor white noise.
 CROSS_MIXED: dict[str, tuple[str, ...]] = {
-    "phone": ("drift", "dropout"), "gnss": ("spike",), "imu": ("gaussian",),
+    "phone": ("drift", "dropout"),
+    "gnss": ("spike",),
+    "imu": ("gaussian",),
 }
 
 
-def injected_models(noise_type: str, strength: float, scale: float, dim: int = 2) -> list[dict[str, Any]]:
+def injected_models(
+    noise_type: str, strength: float, scale: float, dim: int = 2
+) -> list[dict[str, Any]]:
     """The model specs that inject ``noise_type`` at ``strength`` (see the module docstring).
 
     ``scale`` is in the stream's unit (m, m/s², rad/s, µT); ``dim`` its number of axes.
     Strength 0 injects nothing.
     """
     if noise_type not in SWEEP_TYPES:
-        raise SimgenError(f"unknown sweep type {noise_type!r}; use one of: {', '.join(SWEEP_TYPES)}")
+        raise SimgenError(
+            f"unknown sweep type {noise_type!r}; use one of: {', '.join(SWEEP_TYPES)}"
+        )
     if not np.isfinite(strength) or not 0 <= strength <= 1:
         raise SimgenError(f"sweep strength must be in [0, 1], got {strength}")
     if strength == 0:
@@ -80,11 +86,25 @@ def injected_models(noise_type: str, strength: float, scale: float, dim: int = 2
         return [{"type": "white", "sigma": rms}]
     if noise_type == "spike":
         magnitude = rms * float(np.sqrt(dim / (SPIKE_RATE * SPIKE_DURATION)))
-        return [{"type": "spike", "rate": SPIKE_RATE, "magnitude": magnitude, "duration": SPIKE_DURATION}]
+        return [
+            {
+                "type": "spike",
+                "rate": SPIKE_RATE,
+                "magnitude": magnitude,
+                "duration": SPIKE_DURATION,
+            }
+        ]
     if noise_type == "drift":
         return [{"type": "drift", "sigma": rms / float(np.sqrt(HORIZON))}]
-    return [{"type": "dropout", "fraction": strength, "burst": DROPOUT_BURST,
-             "loss_good": 0.0, "loss_bad": 1.0}]
+    return [
+        {
+            "type": "dropout",
+            "fraction": strength,
+            "burst": DROPOUT_BURST,
+            "loss_good": 0.0,
+            "loss_bad": 1.0,
+        }
+    ]
 
 
 def modality_of(agent_type: str) -> str:
@@ -104,9 +124,13 @@ class SweepSetting:
 
     def __post_init__(self) -> None:
         if self.mode not in SWEEP_MODES:
-            raise SimgenError(f"unknown sweep mode {self.mode!r}; use one of: {', '.join(SWEEP_MODES)}")
+            raise SimgenError(
+                f"unknown sweep mode {self.mode!r}; use one of: {', '.join(SWEEP_MODES)}"
+            )
         if self.mode == "same" and self.type not in SWEEP_TYPES:
-            raise SimgenError(f"unknown sweep type {self.type!r}; use one of: {', '.join(SWEEP_TYPES)}")
+            raise SimgenError(
+                f"unknown sweep type {self.type!r}; use one of: {', '.join(SWEEP_TYPES)}"
+            )
         if self.mode == "cross" and self.type != CROSS_LABEL:
             raise SimgenError(f"sweep mode cross takes type {CROSS_LABEL}, got {self.type!r}")
         if not np.isfinite(self.strength) or not 0 <= self.strength <= 1:
@@ -125,13 +149,19 @@ class SweepSetting:
         return (self.type,) if self.mode == "same" else tuple(self.profile.get(modality, ()))
 
     def positioning(self, modality: str) -> list[dict[str, Any]]:
-        return [m for t in self.types_for(modality) for m in injected_models(t, self.strength, self.scale)]
+        return [
+            m
+            for t in self.types_for(modality)
+            for m in injected_models(t, self.strength, self.scale)
+        ]
 
     def noise_config(self, base: NoiseConfig) -> NoiseConfig:
         """``base`` with this setting's noise appended to every device (and the IMU)."""
         r = base.resolved()
         types = sorted({*r["by_type"], *PHONE_TYPES})
-        by_type = {t: r["by_type"].get(t, r["default"]) + self.positioning(modality_of(t)) for t in types}
+        by_type = {
+            t: r["by_type"].get(t, r["default"]) + self.positioning(modality_of(t)) for t in types
+        }
         default = r["default"] + self.positioning("gnss")
         imu = r["imu"]
         if imu is not None:
@@ -146,18 +176,29 @@ class SweepSetting:
 
     def record(self) -> dict[str, Any]:
         """The setting as JSON (kept in the noise config's ``sweep`` key)."""
-        return {"mode": self.mode, "type": self.type, "strength": self.strength, "scale": self.scale,
-                "profile": {k: list(v) for k, v in sorted(self.profile.items())} if self.mode == "cross" else None}
+        return {
+            "mode": self.mode,
+            "type": self.type,
+            "strength": self.strength,
+            "scale": self.scale,
+            "profile": {k: list(v) for k, v in sorted(self.profile.items())}
+            if self.mode == "cross"
+            else None,
+        }
 
 
 def check_profile(profile: dict[str, tuple[str, ...]]) -> None:
     """Reject unknown modalities or types in a cross profile."""
     for modality, types in profile.items():
         if modality not in MODALITIES:
-            raise SimgenError(f"unknown sweep modality {modality!r}; use one of: {', '.join(MODALITIES)}")
+            raise SimgenError(
+                f"unknown sweep modality {modality!r}; use one of: {', '.join(MODALITIES)}"
+            )
         for t in types:
             if t not in SWEEP_TYPES:
-                raise SimgenError(f"sweep profile {modality}: unknown type {t!r}; use one of: {', '.join(SWEEP_TYPES)}")
+                raise SimgenError(
+                    f"sweep profile {modality}: unknown type {t!r}; use one of: {', '.join(SWEEP_TYPES)}"
+                )
 
 
 def parse_profile(text: str) -> dict[str, tuple[str, ...]]:
@@ -187,9 +228,14 @@ class SweepConfig:
         out = []
         for mode in self.modes:
             if mode not in SWEEP_MODES:
-                raise SimgenError(f"unknown sweep mode {mode!r}; use one of: {', '.join(SWEEP_MODES)}")
+                raise SimgenError(
+                    f"unknown sweep mode {mode!r}; use one of: {', '.join(SWEEP_MODES)}"
+                )
             for t in self.types if mode == "same" else (CROSS_LABEL,):
-                out += [SweepSetting(mode, t, float(s), self.scale, self.profile) for s in self.strengths]
+                out += [
+                    SweepSetting(mode, t, float(s), self.scale, self.profile)
+                    for s in self.strengths
+                ]
         return out
 
 
@@ -204,7 +250,9 @@ def parse_setting(text: str) -> SweepSetting:
     if len(parts) == 2 and parts[0] == "cross":
         parts = ["cross", CROSS_LABEL, parts[1]]
     if len(parts) != 3:
-        raise SimgenError(f"sweep setting {text!r} is not sweep:MODE:TYPE:STRENGTH (e.g. sweep:same:gaussian:0.05)")
+        raise SimgenError(
+            f"sweep setting {text!r} is not sweep:MODE:TYPE:STRENGTH (e.g. sweep:same:gaussian:0.05)"
+        )
     return SweepSetting(parts[0], parts[1], _number(parts[2], "strength"), scale)
 
 
@@ -222,14 +270,32 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         description="Renoise a dataset once per robustness-sweep setting (mode x type x strength).",
     )
     p.add_argument("dataset", type=Path, help="source dataset folder")
-    p.add_argument("--out", type=Path, required=True, help="folder for one dataset per setting and sweep.json")
+    p.add_argument(
+        "--out", type=Path, required=True, help="folder for one dataset per setting and sweep.json"
+    )
     p.add_argument("--modes", default="same,cross", help="comma list of same, cross (default both)")
-    p.add_argument("--types", default=",".join(SWEEP_TYPES), help="same-mode types (default all four)")
-    p.add_argument("--strengths", default=",".join(f"{s:g}" for s in DEFAULT_STRENGTHS),
-                   help="comma list in [0, 1] (default 0,0.01,0.03,0.05,0.1)")
-    p.add_argument("--scale", type=float, default=SCALE, help=f"metres per unit strength (default {SCALE:g})")
-    p.add_argument("--profile", default=None, help="cross profile, e.g. phone=drift+dropout,gnss=spike,imu=gaussian")
-    p.add_argument("--seed", type=int, default=None, help="also redraw the base noise with this seed (default: keep it)")
+    p.add_argument(
+        "--types", default=",".join(SWEEP_TYPES), help="same-mode types (default all four)"
+    )
+    p.add_argument(
+        "--strengths",
+        default=",".join(f"{s:g}" for s in DEFAULT_STRENGTHS),
+        help="comma list in [0, 1] (default 0,0.01,0.03,0.05,0.1)",
+    )
+    p.add_argument(
+        "--scale", type=float, default=SCALE, help=f"metres per unit strength (default {SCALE:g})"
+    )
+    p.add_argument(
+        "--profile",
+        default=None,
+        help="cross profile, e.g. phone=drift+dropout,gnss=spike,imu=gaussian",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="also redraw the base noise with this seed (default: keep it)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--list", action="store_true", help="print the settings and exit")
     return p.parse_args(argv)
@@ -241,8 +307,13 @@ def main(argv: list[str] | None = None) -> int:
 
     a = parse_args(argv)
     strengths = tuple(_number(s, "strength") for s in a.strengths.split(",") if s.strip())
-    cfg = SweepConfig(modes=tuple(a.modes.split(",")), types=tuple(a.types.split(",")), strengths=strengths,
-                      scale=a.scale, profile=parse_profile(a.profile) if a.profile else dict(CROSS_MIXED))
+    cfg = SweepConfig(
+        modes=tuple(a.modes.split(",")),
+        types=tuple(a.types.split(",")),
+        strengths=strengths,
+        scale=a.scale,
+        profile=parse_profile(a.profile) if a.profile else dict(CROSS_MIXED),
+    )
     settings = cfg.settings()
     if a.list:
         print("\n".join(s.label for s in settings))
@@ -254,7 +325,9 @@ def main(argv: list[str] | None = None) -> int:
         target = a.out / s.label
         renoise(a.dataset, target, noise=s, seed=a.seed, overwrite=a.overwrite)
         index.append({**s.record(), "label": s.label, "path": s.label})
-    (a.out / "sweep.json").write_text(json.dumps({"source": str(a.dataset), "settings": index}, indent=1) + "\n")
+    (a.out / "sweep.json").write_text(
+        json.dumps({"source": str(a.dataset), "settings": index}, indent=1) + "\n"
+    )
     print(f"{len(settings)} settings in {a.out} ({time.perf_counter() - t0:.1f} s)")
     return 0
 

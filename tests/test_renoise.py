@@ -1,0 +1,251 @@
+"""``simgen.renoise`` and ``simgen.sweep``: new noise on a dataset, nothing else changed."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from simgen import seeds
+from simgen.dataset import Dataset, sha256
+from simgen.noise import PRESETS, is_noise_column
+from simgen.renoise import NOISE_COLUMNS, main, renoise
+
+ROOT = Path(__file__).resolve().parents[1]
+SEED = 5
+NOISE = "pedestrian=phone-urban,bicycle=phone,imu=phone"
+KEYS = {
+    "scenes": ["scene_id"],
+    "frames": ["scene_id", "frame"],
+    "tracks": ["scene_id", "frame", "agent_id"],
+}
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory) -> Path:
+    """4 scenes of 40 frames in 2 chunks, phones with NLOS and low-rate fixes, IMU on."""
+    out = tmp_path_factory.mktemp("renoise") / "src"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONHASHSEED="0")
+    args = [
+        "--n",
+        "4",
+        "--frames",
+        "40",
+        "--scenes-per-sim",
+        "2",
+        "--warmup",
+        "60",
+        "--seed",
+        str(SEED),
+        "--noise",
+        NOISE,
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    proc = subprocess.run(
+        [sys.executable, "-m", "simgen.generate", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def table(root: Path, name: str):
+    return pq.read_table(Path(root) / name).sort_by([(k, "ascending") for k in KEYS[name]])
+
+
+def same_column(a, b) -> bool:
+    """Equal arrays, NaN equal to NaN (list columns compared flattened)."""
+    a, b = a.combine_chunks(), b.combine_chunks()
+    if hasattr(a, "flatten") and hasattr(b, "flatten"):
+        a, b = a.flatten(), b.flatten()
+    x, y = a.to_numpy(zero_copy_only=False), b.to_numpy(zero_copy_only=False)
+    if x.dtype.kind == "f":
+        return np.array_equal(x, y, equal_nan=True)
+    return bool(np.array_equal(x, y))
+
+
+def changed_columns(a_root: Path, b_root: Path) -> dict[str, set[str]]:
+    out = {}
+    for name in KEYS:
+        a, b = table(a_root, name), table(b_root, name)
+        assert a.num_rows == b.num_rows
+        cols = set(a.column_names) | set(b.column_names)
+        out[name] = {
+            c
+            for c in cols
+            if c not in a.column_names or c not in b.column_names or not same_column(a[c], b[c])
+        }
+    return out
+
+
+def test_source_has_the_noise_extras(source):
+    names = pq.read_schema(next((source / "tracks").glob("*.parquet"))).names
+    assert names[:26] == pq.read_schema(next((source / "tracks").glob("*.parquet"))).names[:26]
+    assert {
+        "gps_fix",
+        "gps_interp_x",
+        "gps_nearest_valid",
+        "imu_acc_x",
+        "imu_quat_w",
+        "imu_valid",
+    } <= set(names)
+    cfg = json.loads((source / "manifest.json").read_text())["config"]["noise"]
+    assert cfg["imu"] is not None and cfg["by_type"]["pedestrian"] == PRESETS["phone-urban"]
+
+
+def test_renoise_with_the_run_seed_reproduces_the_source(source, tmp_path):
+    renoise(source, tmp_path / "same", seed=SEED)
+    assert changed_columns(source, tmp_path / "same") == {
+        "scenes": set(),
+        "frames": set(),
+        "tracks": set(),
+    }
+
+
+def test_new_seed_changes_only_the_noise_columns(source, tmp_path):
+    out = tmp_path / "s9"
+    assert main([str(source), "--out", str(out), "--seed", "9", "--quiet"]) == 0
+    changed = changed_columns(source, out)
+    assert changed["frames"] == set()
+    assert changed["scenes"] == {"noise"}
+    assert {"gps_x", "gps_y", "lat", "lon", "imu_acc_x"} <= changed["tracks"]  # gps_valid may not
+    assert all(c in NOISE_COLUMNS or is_noise_column(c) for c in changed["tracks"])
+    # frames are the same file (hard link or copy)
+    for f in (source / "frames").glob("*.parquet"):
+        assert sha256(f) == sha256(out / "frames" / f.name)
+    # per-scene seeds derived from (9, scene_id) and recorded with the full config
+    manifest = json.loads((out / "manifest.json").read_text())
+    src_manifest = json.loads((source / "manifest.json").read_text())
+    assert (
+        manifest["renoise"]["seed"] == 9
+        and manifest["config"]["noise"] == src_manifest["config"]["noise"]
+    )
+    for row in table(out, "scenes").to_pylist():
+        noise = json.loads(row["noise"])
+        assert noise["seed"] == seeds.noise_seed(9, row["scene_id"])
+        assert noise["by_type"] == manifest["config"]["noise"]["by_type"]
+    # a valid dataset: checksums match, no temporary files, readable scene by scene
+    assert manifest["complete"] and not [p for p in out.rglob("*") if ".tmp" in p.name]
+    ds = Dataset(out)
+    for rec in manifest["shards"]:
+        for f in rec["files"].values():
+            assert sha256(out / f["path"]) == f["sha256"]
+    src = Dataset(source)
+    for k in range(len(ds)):
+        a, b = src[k], ds[k]
+        np.testing.assert_array_equal(a.pos, b.pos)
+        np.testing.assert_array_equal(a.present, b.present)
+        assert not np.allclose(a.gps[a.present], b.gps[b.present])
+        fix = b.extras["gps_fix"] | (b.agent_type != "pedestrian")[None] & b.present
+        assert np.isfinite(b.gps[b.present]).all() and fix.any()
+    assert (out / "maps").is_dir() and list((out / "maps").glob("*/map.json"))
+
+
+def test_new_noise_model_and_lat_lon(source, tmp_path):
+    out = tmp_path / "rtk"
+    renoise(source, out, noise="rtk")
+    src, rn = table(source, "tracks"), table(out, "tracks")
+    err = np.hypot(
+        rn["gps_x"].to_numpy() - rn["x"].to_numpy(), rn["gps_y"].to_numpy() - rn["y"].to_numpy()
+    )
+    assert err.max() < 0.2 and err.mean() < 0.05
+    # no IMU and no low-rate columns in an rtk-only config; the other columns stay
+    names = rn.column_names
+    assert not [c for c in names if is_noise_column(c)]
+    assert [c for c in src.column_names if not is_noise_column(c)] == names
+    # lat/lon moved with the fixes: ~0.9e-5 deg of latitude per metre
+    dlat = np.abs(rn["lat"].to_numpy() - src["lat"].to_numpy())
+    dy = np.abs(rn["gps_y"].to_numpy() - src["gps_y"].to_numpy())
+    np.testing.assert_allclose(dlat, dy / 111_000, rtol=0.02, atol=2e-7)
+    assert Dataset(out).config.noise.resolved()["default"] == PRESETS["rtk"]
+
+
+def test_sweep_setting_keeps_the_base_noise(source, tmp_path):
+    zero = tmp_path / "g0"
+    renoise(source, zero, noise="sweep:same:gaussian:0")
+    changed = changed_columns(source, zero)
+    assert changed == {"scenes": {"noise"}, "frames": set(), "tracks": set()}
+    strong = tmp_path / "g01"
+    renoise(source, strong, noise="sweep:same:gaussian:0.1")
+    a, b = table(source, "tracks"), table(strong, "tracks")
+    veh = a["agent_type"].to_numpy(zero_copy_only=False) != "pedestrian"
+    veh &= a["agent_type"].to_numpy(zero_copy_only=False) != "bicycle"
+    added = b["gps_x"].to_numpy()[veh] - a["gps_x"].to_numpy()[veh]
+    assert veh.sum() > 200
+    assert added.std() == pytest.approx(0.1 * 50.0, rel=0.15)  # sigma = strength * 50 m
+    noise = json.loads(table(strong, "scenes")["noise"][0].as_py())
+    assert noise["sweep"]["type"] == "gaussian" and noise["sweep"]["strength"] == 0.1
+
+
+def test_sweep_cli_writes_one_dataset_per_setting(source, tmp_path):
+    from simgen.sweep import main as sweep_main
+
+    out = tmp_path / "sweep"
+    t0 = time.perf_counter()
+    rc = sweep_main(
+        [
+            str(source),
+            "--out",
+            str(out),
+            "--modes",
+            "same,cross",
+            "--types",
+            "gaussian,dropout",
+            "--strengths",
+            "0,0.05",
+        ]
+    )
+    assert rc == 0 and time.perf_counter() - t0 < 30
+    index = json.loads((out / "sweep.json").read_text())
+    labels = [s["label"] for s in index["settings"]]
+    assert labels == [
+        "same-gaussian-0",
+        "same-gaussian-0.05",
+        "same-dropout-0",
+        "same-dropout-0.05",
+        "cross-cross_mixed-0",
+        "cross-cross_mixed-0.05",
+    ]
+    for s in index["settings"]:
+        assert len(Dataset(out / s["path"])) == 4
+    lost = 1 - table(out / "same-dropout-0.05", "tracks")["gps_valid"].to_numpy().mean()
+    base = 1 - table(source, "tracks")["gps_valid"].to_numpy().mean()
+    assert lost > base
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--seed", "1", "--noise", "vehicle=bogus"], "bogus"),
+        (["--noise", '{"by_type": {"pedestrian": [{"type": "white", "sigma": -2}]}}'], "sigma"),
+        (["--noise", "sweep:same:gaussian:7"], "strength"),
+        ([], "--noise"),
+    ],
+)
+def test_cli_errors_are_one_line(source, tmp_path, capsys, args, needle):
+    rc = main([str(source), "--out", str(tmp_path / "bad"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and needle in err and err.count("\n") == 1
+
+
+def test_refuses_to_overwrite_or_write_into_the_source(source, tmp_path, capsys):
+    assert main([str(source), "--out", str(source), "--seed", "1"]) == 2
+    out = tmp_path / "twice"
+    assert main([str(source), "--out", str(out), "--seed", "1", "--quiet"]) == 0
+    assert main([str(source), "--out", str(out), "--seed", "2"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main([str(source), "--out", str(out), "--seed", "2", "--overwrite", "--quiet"]) == 0
+    assert json.loads((out / "manifest.json").read_text())["renoise"]["seed"] == 2
