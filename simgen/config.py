@@ -80,7 +80,7 @@ class GeneratorConfig:
     backend: str = "sumo"
     frames: int = 200  # frames per scene (T_obs + T_pred)
     fps: float = 10.0
-    scenes_per_sim: int = 50  # scenes cut from one simulation (start-up paid once)
+    scenes_per_sim: int = 100  # scenes cut from one simulation (start-up paid once)
     map: MapConfig = field(default_factory=MapConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     buildings: BuildingConfig = field(default_factory=BuildingConfig)

@@ -59,7 +59,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--preset", default="urban", help=f"scenario preset: {', '.join(SCENARIO_PRESETS)} (default urban)")
     p.add_argument("--noise", default=None, help="positioning noise: a preset (phone, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... or JSON")
     p.add_argument("--warmup", type=float, default=None, help="seconds simulated before the first recorded frame (default 200)")
-    p.add_argument("--scenes-per-sim", type=int, default=50, help="scenes cut from one simulation (default 50)")
+    p.add_argument("--scenes-per-sim", type=int, default=100, help="scenes cut from one simulation (default 100)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")

@@ -105,7 +105,9 @@ class WhiteGaussian(AdditiveModel):
     def __post_init__(self) -> None:
         self._check_nonnegative("sigma")
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         return rng.normal(0.0, self.sigma, size=(n_frames, n_agents, dim))
 
 
@@ -119,7 +121,9 @@ class Bias(AdditiveModel):
     def __post_init__(self) -> None:
         self._check_nonnegative("sigma")
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         b = rng.normal(0.0, self.sigma, size=(1, n_agents, dim))
         return np.repeat(b, n_frames, axis=0)
 
@@ -142,7 +146,9 @@ class GaussMarkov(AdditiveModel):
         self._check_nonnegative("sigma")
         self._check_positive("tau")
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         phi = float(np.exp(-dt / self.tau))
         w = rng.normal(0.0, 1.0, size=(n_frames, n_agents, dim))
         w[1:] *= self.sigma * np.sqrt(1.0 - phi * phi)
@@ -183,7 +189,9 @@ class Drift(AdditiveModel):
     def __post_init__(self) -> None:
         self._check_nonnegative("sigma")
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         steps = rng.normal(0.0, self.sigma * np.sqrt(dt), size=(n_frames, n_agents, dim))
         steps[0] = 0.0
         return np.cumsum(steps, axis=0)
@@ -212,7 +220,9 @@ class Spikes(AdditiveModel):
         """Length of one spike in frames."""
         return max(1, int(round(self.duration / dt)))
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         p = self.rate * dt
         if p > 1:
             raise SimgenError(f"noise spike: rate * dt must be <= 1 (one onset a frame), got {p}")
@@ -255,10 +265,12 @@ class Nlos(AdditiveModel):
         if not 1 <= self.n_sats <= 64:
             self._fail("n_sats", "an integer in [1, 64]")
 
-    def sample(self, n_frames, n_agents, dt, rng, dim=2):
+    def sample(
+        self, n_frames: int, n_agents: int, dt: float, rng: np.random.Generator, dim: int = 2
+    ) -> np.ndarray:
         return np.zeros((n_frames, n_agents, dim))
 
-    def error(self, ctx, rng, dim=2):
+    def error(self, ctx: NoiseContext, rng: np.random.Generator, dim: int = 2) -> np.ndarray:
         T, N = ctx.shape
         az = rng.uniform(0.0, 2 * np.pi, size=self.n_sats)
         w = rng.normal(size=(T, N, 2))

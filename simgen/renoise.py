@@ -61,7 +61,7 @@ def resolve_noise(noise: Any, base: NoiseConfig) -> NoiseConfig:
         return base
     if isinstance(noise, str):
         return parse_noise_spec(noise, base=base)
-    if isinstance(noise, SweepSetting):
+    if isinstance(noise, SweepSetting) or hasattr(noise, "noise_config"):
         return noise.noise_config(base)
     if isinstance(noise, NoiseConfig):
         noise.resolved()

@@ -297,14 +297,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="also redraw the base noise with this seed (default: keep it)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument(
+        "--workers", type=int, default=1, help="settings renoised in parallel (default 1)"
+    )
     p.add_argument("--list", action="store_true", help="print the settings and exit")
     return p.parse_args(argv)
 
 
-@cli_errors
-def main(argv: list[str] | None = None) -> int:
+def _run_one(
+    dataset: str, target: str, setting: SweepSetting, seed: int | None, overwrite: bool
+) -> str:
     from simgen.renoise import renoise
 
+    renoise(dataset, target, noise=setting, seed=seed, overwrite=overwrite)
+    return target
+
+
+@cli_errors
+def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     strengths = tuple(_number(s, "strength") for s in a.strengths.split(",") if s.strip())
     cfg = SweepConfig(
@@ -318,13 +328,22 @@ def main(argv: list[str] | None = None) -> int:
     if a.list:
         print("\n".join(s.label for s in settings))
         return 0
+    if a.workers < 1:
+        raise SimgenError(f"--workers must be at least 1, got {a.workers}")
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    index = []
-    for s in settings:
-        target = a.out / s.label
-        renoise(a.dataset, target, noise=s, seed=a.seed, overwrite=a.overwrite)
-        index.append({**s.record(), "label": s.label, "path": s.label})
+    jobs = [(str(a.dataset), str(a.out / s.label), s, a.seed, a.overwrite) for s in settings]
+    if a.workers == 1:
+        for job in jobs:
+            _run_one(*job)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
+            for fut in [pool.submit(_run_one, *job) for job in jobs]:
+                fut.result()
+    index = [{**s.record(), "label": s.label, "path": s.label} for s in settings]
     (a.out / "sweep.json").write_text(
         json.dumps({"source": str(a.dataset), "settings": index}, indent=1) + "\n"
     )
@@ -333,4 +352,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from simgen.sweep import main as _main  # the importable module's classes, for workers
+
+    sys.exit(_main())
