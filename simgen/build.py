@@ -123,8 +123,15 @@ def build_scene(
 
     # Positioning noise, low-rate variants and IMU (simgen.noise owns this block).
     drawn = draw_noise(
-        pos[..., :2], types, cfg.dt, cfg.noise, noise_seed,
-        present=present, heading=heading, time=batch.time, buildings=buildings,
+        pos[..., :2],
+        types,
+        cfg.dt,
+        cfg.noise,
+        noise_seed,
+        present=present,
+        heading=heading,
+        time=batch.time,
+        buildings=buildings,
     )
     gps, gps_valid = drawn.gps, drawn.gps_valid
     latlon = to_latlon(gps, map_info.proj)

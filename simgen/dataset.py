@@ -35,28 +35,78 @@ FORMAT_VERSION = 1
 TABLES = ("scenes", "frames", "tracks")
 MANIFEST = "manifest.json"
 
-f64, f32, i64, i32, s, b = pa.float64(), pa.float32(), pa.int64(), pa.int32(), pa.string(), pa.bool_()
+f64, f32, i64, i32, s, b = (
+    pa.float64(),
+    pa.float32(),
+    pa.int64(),
+    pa.int32(),
+    pa.string(),
+    pa.bool_(),
+)
 SCHEMAS: dict[str, pa.Schema] = {
-    "scenes": pa.schema([
-        ("scene_id", i64), ("seed", i64), ("backend", s), ("map", s), ("fps", f64),
-        ("n_frames", i32), ("width", i32), ("height", i32), ("K", pa.list_(f64, 9)),
-        ("lat0", f64), ("lon0", f64), ("noise", s),
-    ]),
-    "frames": pa.schema([
-        ("scene_id", i64), ("frame", i32), ("time", f64),
-        ("ego_x", f64), ("ego_y", f64), ("ego_z", f64), ("ego_yaw", f64), ("ego_pitch", f64),
-        ("ego_roll", f64), ("extrinsic", pa.list_(f64, 12)), ("P", pa.list_(f64, 12)),
-    ]),
-    "tracks": pa.schema([
-        ("scene_id", i64), ("frame", i32), ("agent_id", s), ("agent_type", s),
-        ("length", f64), ("width", f64), ("height", f64),
-        ("x", f64), ("y", f64), ("z", f64), ("heading", f64),
-        ("gps_x", f64), ("gps_y", f64), ("gps_valid", b), ("lat", f64), ("lon", f64),
-        ("u", f64), ("v", f64), ("x1", f64), ("y1", f64), ("x2", f64), ("y2", f64),
-        ("depth", f64), ("in_fov", b), ("occlusion", f32), ("visible", b),
-        # Extra columns (allowed to follow the contract's):
-        ("in_front", b),
-    ]),
+    "scenes": pa.schema(
+        [
+            ("scene_id", i64),
+            ("seed", i64),
+            ("backend", s),
+            ("map", s),
+            ("fps", f64),
+            ("n_frames", i32),
+            ("width", i32),
+            ("height", i32),
+            ("K", pa.list_(f64, 9)),
+            ("lat0", f64),
+            ("lon0", f64),
+            ("noise", s),
+        ]
+    ),
+    "frames": pa.schema(
+        [
+            ("scene_id", i64),
+            ("frame", i32),
+            ("time", f64),
+            ("ego_x", f64),
+            ("ego_y", f64),
+            ("ego_z", f64),
+            ("ego_yaw", f64),
+            ("ego_pitch", f64),
+            ("ego_roll", f64),
+            ("extrinsic", pa.list_(f64, 12)),
+            ("P", pa.list_(f64, 12)),
+        ]
+    ),
+    "tracks": pa.schema(
+        [
+            ("scene_id", i64),
+            ("frame", i32),
+            ("agent_id", s),
+            ("agent_type", s),
+            ("length", f64),
+            ("width", f64),
+            ("height", f64),
+            ("x", f64),
+            ("y", f64),
+            ("z", f64),
+            ("heading", f64),
+            ("gps_x", f64),
+            ("gps_y", f64),
+            ("gps_valid", b),
+            ("lat", f64),
+            ("lon", f64),
+            ("u", f64),
+            ("v", f64),
+            ("x1", f64),
+            ("y1", f64),
+            ("x2", f64),
+            ("y2", f64),
+            ("depth", f64),
+            ("in_fov", b),
+            ("occlusion", f32),
+            ("visible", b),
+            # Extra columns (allowed to follow the contract's):
+            ("in_front", b),
+        ]
+    ),
 }
 
 
@@ -64,21 +114,36 @@ SCHEMAS: dict[str, pa.Schema] = {
 def _take_strings(values: np.ndarray, index: np.ndarray) -> pa.Array:
     """``values[index]`` as an Arrow string array, without a per-row Python round trip."""
     dictionary = pa.array([str(v) for v in values], type=pa.string())
-    return pa.DictionaryArray.from_arrays(pa.array(index, type=pa.int32()), dictionary).dictionary_decode()
+    return pa.DictionaryArray.from_arrays(
+        pa.array(index, type=pa.int32()), dictionary
+    ).dictionary_decode()
 
 
 def scene_tables(sc: Scene) -> dict[str, pa.Table]:
     """The three tables' rows for one scene."""
     T = sc.n_frames
-    scenes = pa.table({
-        "scene_id": [sc.scene_id], "seed": [sc.seed], "backend": [sc.backend], "map": [sc.map],
-        "fps": [float(sc.fps)], "n_frames": [T], "width": [sc.image_size[0]], "height": [sc.image_size[1]],
-        "K": [sc.K.ravel().tolist()], "lat0": [sc.lat0], "lon0": [sc.lon0], "noise": [sc.noise_json()],
-    }, schema=SCHEMAS["scenes"])
+    scenes = pa.table(
+        {
+            "scene_id": [sc.scene_id],
+            "seed": [sc.seed],
+            "backend": [sc.backend],
+            "map": [sc.map],
+            "fps": [float(sc.fps)],
+            "n_frames": [T],
+            "width": [sc.image_size[0]],
+            "height": [sc.image_size[1]],
+            "K": [sc.K.ravel().tolist()],
+            "lat0": [sc.lat0],
+            "lon0": [sc.lon0],
+            "noise": [sc.noise_json()],
+        },
+        schema=SCHEMAS["scenes"],
+    )
     ext = sc.extrinsic.reshape(T, 12)
     P = sc.P.reshape(T, 12)
     frame_cols: dict[str, Any] = {
-        "scene_id": np.full(T, sc.scene_id, dtype=np.int64), "frame": np.arange(T, dtype=np.int32),
+        "scene_id": np.full(T, sc.scene_id, dtype=np.int64),
+        "frame": np.arange(T, dtype=np.int32),
         "time": sc.time,
     }
     for k, name in enumerate(("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")):
@@ -89,16 +154,33 @@ def scene_tables(sc: Scene) -> dict[str, pa.Table]:
 
     t, i = np.nonzero(sc.present)
     cols: dict[str, Any] = {
-        "scene_id": np.full(len(t), sc.scene_id, dtype=np.int64), "frame": t.astype(np.int32),
-        "agent_id": _take_strings(sc.agent_id, i), "agent_type": _take_strings(sc.agent_type, i),
-        "length": sc.size[i, 0], "width": sc.size[i, 1], "height": sc.size[i, 2],
-        "x": sc.pos[t, i, 0], "y": sc.pos[t, i, 1], "z": sc.pos[t, i, 2], "heading": sc.heading[t, i],
-        "gps_x": sc.gps[t, i, 0], "gps_y": sc.gps[t, i, 1], "gps_valid": sc.gps_valid[t, i],
-        "lat": sc.latlon[t, i, 0], "lon": sc.latlon[t, i, 1],
-        "u": sc.center2d[t, i, 0], "v": sc.center2d[t, i, 1],
-        "x1": sc.box2d[t, i, 0], "y1": sc.box2d[t, i, 1], "x2": sc.box2d[t, i, 2], "y2": sc.box2d[t, i, 3],
-        "depth": sc.depth[t, i], "in_fov": sc.in_fov[t, i], "occlusion": sc.occlusion[t, i].astype(np.float32),
-        "visible": sc.visible[t, i], "in_front": sc.in_front[t, i],
+        "scene_id": np.full(len(t), sc.scene_id, dtype=np.int64),
+        "frame": t.astype(np.int32),
+        "agent_id": _take_strings(sc.agent_id, i),
+        "agent_type": _take_strings(sc.agent_type, i),
+        "length": sc.size[i, 0],
+        "width": sc.size[i, 1],
+        "height": sc.size[i, 2],
+        "x": sc.pos[t, i, 0],
+        "y": sc.pos[t, i, 1],
+        "z": sc.pos[t, i, 2],
+        "heading": sc.heading[t, i],
+        "gps_x": sc.gps[t, i, 0],
+        "gps_y": sc.gps[t, i, 1],
+        "gps_valid": sc.gps_valid[t, i],
+        "lat": sc.latlon[t, i, 0],
+        "lon": sc.latlon[t, i, 1],
+        "u": sc.center2d[t, i, 0],
+        "v": sc.center2d[t, i, 1],
+        "x1": sc.box2d[t, i, 0],
+        "y1": sc.box2d[t, i, 1],
+        "x2": sc.box2d[t, i, 2],
+        "y2": sc.box2d[t, i, 3],
+        "depth": sc.depth[t, i],
+        "in_fov": sc.in_fov[t, i],
+        "occlusion": sc.occlusion[t, i].astype(np.float32),
+        "visible": sc.visible[t, i],
+        "in_front": sc.in_front[t, i],
     }
     # Scene.extras, (T, N) arrays (IMU, low-rate GPS variants, ...), follow the contract's
     # columns in their dict order.
@@ -115,12 +197,15 @@ def scene_tables(sc: Scene) -> dict[str, pa.Table]:
 def scene_from_rows(scene_row: dict[str, Any], frames: pa.Table, tracks: pa.Table) -> Scene:
     """Rebuild a :class:`Scene` from its rows (frames sorted by frame, tracks by frame)."""
     T = int(scene_row["n_frames"])
-    fr = {c: frames.column(c).to_numpy() for c in frames.column_names if c not in ("extrinsic", "P")}
+    fr = {
+        c: frames.column(c).to_numpy() for c in frames.column_names if c not in ("extrinsic", "P")
+    }
     order = np.argsort(fr["frame"])
     ext = np.asarray(frames.column("extrinsic").combine_chunks().flatten()).reshape(-1, 3, 4)[order]
     P = np.asarray(frames.column("P").combine_chunks().flatten()).reshape(-1, 3, 4)[order]
     ego_pose = np.stack(
-        [fr[k][order] for k in ("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")], axis=1
+        [fr[k][order] for k in ("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")],
+        axis=1,
     )
     tr = {c: tracks.column(c).to_numpy(zero_copy_only=False) for c in tracks.column_names}
     ids, inv = np.unique(tr["agent_id"].astype(object), return_inverse=True)
@@ -142,23 +227,37 @@ def scene_from_rows(scene_row: dict[str, Any], frames: pa.Table, tracks: pa.Tabl
         if c not in SCHEMAS["tracks"].names:
             extras[c] = grid(tr[c], nan if tr[c].dtype.kind == "f" else 0, tr[c].dtype)
     return Scene(
-        scene_id=int(scene_row["scene_id"]), seed=int(scene_row["seed"]), backend=scene_row["backend"],
-        map=scene_row["map"], fps=float(scene_row["fps"]),
+        scene_id=int(scene_row["scene_id"]),
+        seed=int(scene_row["seed"]),
+        backend=scene_row["backend"],
+        map=scene_row["map"],
+        fps=float(scene_row["fps"]),
         image_size=(int(scene_row["width"]), int(scene_row["height"])),
         K=np.asarray(scene_row["K"], dtype=np.float64).reshape(3, 3),
-        lat0=float(scene_row["lat0"]), lon0=float(scene_row["lon0"]), noise=json.loads(scene_row["noise"]),
-        time=fr["time"][order], ego_pose=ego_pose, extrinsic=ext, P=P,
-        agent_id=ids.astype(object), agent_type=tr["agent_type"].astype(object)[first],
+        lat0=float(scene_row["lat0"]),
+        lon0=float(scene_row["lon0"]),
+        noise=json.loads(scene_row["noise"]),
+        time=fr["time"][order],
+        ego_pose=ego_pose,
+        extrinsic=ext,
+        P=P,
+        agent_id=ids.astype(object),
+        agent_type=tr["agent_type"].astype(object)[first],
         size=np.stack([tr["length"][first], tr["width"][first], tr["height"][first]], axis=1),
-        pos=pos, heading=grid(tr["heading"], nan, np.float64), present=present,
+        pos=pos,
+        heading=grid(tr["heading"], nan, np.float64),
+        present=present,
         gps=grid(np.stack([tr["gps_x"], tr["gps_y"]], axis=1), nan, np.float64),
         gps_valid=grid(tr["gps_valid"], False, bool),
         latlon=grid(np.stack([tr["lat"], tr["lon"]], axis=1), nan, np.float64),
         box2d=grid(np.stack([tr["x1"], tr["y1"], tr["x2"], tr["y2"]], axis=1), nan, np.float64),
         center2d=grid(np.stack([tr["u"], tr["v"]], axis=1), nan, np.float64),
-        depth=grid(tr["depth"], nan, np.float64), in_front=grid(tr["in_front"], False, bool),
-        in_fov=grid(tr["in_fov"], False, bool), occlusion=grid(tr["occlusion"].astype(np.float64), nan, np.float64),
-        visible=grid(tr["visible"], False, bool), extras=extras,
+        depth=grid(tr["depth"], nan, np.float64),
+        in_front=grid(tr["in_front"], False, bool),
+        in_fov=grid(tr["in_fov"], False, bool),
+        occlusion=grid(tr["occlusion"].astype(np.float64), nan, np.float64),
+        visible=grid(tr["visible"], False, bool),
+        extras=extras,
     )
 
 
@@ -181,7 +280,11 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
     for sc in scenes:
         for name, table in scene_tables(sc).items():
             parts[name].append(table)
-    record: dict[str, Any] = {"chunk": chunk, "scene_ids": [sc.scene_id for sc in scenes], "files": {}}
+    record: dict[str, Any] = {
+        "chunk": chunk,
+        "scene_ids": [sc.scene_id for sc in scenes],
+        "files": {},
+    }
     # All three files are written under temporary names first and renamed only once all
     # are complete, so a failure never leaves a half-written (or a lone) shard behind.
     tmps: dict[str, Path] = {}
@@ -192,13 +295,26 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
             tmps[name] = tmp = folder / f".{shard_name(chunk)}.tmp"
             table = pa.concat_tables(parts[name])
             pq.write_table(
-            table, tmp, compression="zstd", compression_level=1, row_group_size=1 << 20,
-            # Dictionaries and statistics only where they pay: strings and the join keys.
-            use_dictionary=[c for c in ("agent_id", "agent_type", "backend", "map") if c in table.column_names],
-            write_statistics=[c for c in ("scene_id", "frame", "agent_id") if c in table.column_names],
-        )
-            record["files"][name] = {"path": f"{name}/{shard_name(chunk)}", "rows": table.num_rows,
-                                     "sha256": sha256(tmp)}
+                table,
+                tmp,
+                compression="zstd",
+                compression_level=1,
+                row_group_size=1 << 20,
+                # Dictionaries and statistics only where they pay: strings and the join keys.
+                use_dictionary=[
+                    c
+                    for c in ("agent_id", "agent_type", "backend", "map")
+                    if c in table.column_names
+                ],
+                write_statistics=[
+                    c for c in ("scene_id", "frame", "agent_id") if c in table.column_names
+                ],
+            )
+            record["files"][name] = {
+                "path": f"{name}/{shard_name(chunk)}",
+                "rows": table.num_rows,
+                "sha256": sha256(tmp),
+            }
     except BaseException:
         for tmp in tmps.values():
             tmp.unlink(missing_ok=True)
@@ -217,7 +333,9 @@ def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
 def read_manifest(root: Path) -> dict[str, Any]:
     path = Path(root) / MANIFEST
     if not path.is_file():
-        raise SimgenError(f"{root} is not an OST-Sim dataset (no {MANIFEST}); generate one with `python -m simgen.generate --out {root}`")
+        raise SimgenError(
+            f"{root} is not an OST-Sim dataset (no {MANIFEST}); generate one with `python -m simgen.generate --out {root}`"
+        )
     try:
         manifest = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
@@ -225,7 +343,9 @@ def read_manifest(root: Path) -> dict[str, Any]:
             f"{path} is corrupt (not valid JSON); delete {root} and generate it again, or use a new --out"
         ) from None
     if manifest.get("format") != FORMAT:
-        raise SimgenError(f"{path} is not an OST-Sim manifest; point at a folder made by simgen.generate")
+        raise SimgenError(
+            f"{path} is not an OST-Sim manifest; point at a folder made by simgen.generate"
+        )
     if manifest.get("format_version") != FORMAT_VERSION:
         raise SimgenError(
             f"{root} has format version {manifest.get('format_version')}, this simgen reads {FORMAT_VERSION}; "
@@ -273,7 +393,9 @@ class Dataset:
     def _read(self, rel: str, expected: dict[str, Any]) -> pa.Table:
         path = self.root / rel
         if not path.is_file():
-            raise SimgenError(f"shard {path} is missing; rerun the generator with --resume to rebuild it")
+            raise SimgenError(
+                f"shard {path} is missing; rerun the generator with --resume to rebuild it"
+            )
         if self.verify and rel not in self._checked:
             if sha256(path) != expected["sha256"]:
                 raise SimgenError(
@@ -288,13 +410,17 @@ class Dataset:
                 f"shard {path} cannot be read ({str(exc).splitlines()[0]}); rerun the generator with --resume to rebuild it"
             ) from None
         if table.num_rows != expected["rows"]:
-            raise SimgenError(f"shard {path} has {table.num_rows} rows, the manifest says {expected['rows']}; rerun with --resume")
+            raise SimgenError(
+                f"shard {path} has {table.num_rows} rows, the manifest says {expected['rows']}; rerun with --resume"
+            )
         return table
 
     def shard_tables(self, rec: dict[str, Any]) -> dict[str, pa.Table]:
         if self._cache is not None and self._cache[0] == rec["chunk"]:
             return self._cache[1]
-        tables = {name: self._read(rec["files"][name]["path"], rec["files"][name]) for name in TABLES}
+        tables = {
+            name: self._read(rec["files"][name]["path"], rec["files"][name]) for name in TABLES
+        }
         self._cache = (rec["chunk"], tables)
         return tables
 
@@ -305,7 +431,10 @@ class Dataset:
         import pyarrow.compute as pc
 
         tables = self.shard_tables(self._where[scene_id])
-        pick = {name: tables[name].filter(pc.equal(tables[name]["scene_id"], scene_id)) for name in TABLES}
+        pick = {
+            name: tables[name].filter(pc.equal(tables[name]["scene_id"], scene_id))
+            for name in TABLES
+        }
         row = pick["scenes"].to_pylist()[0]
         return scene_from_rows(row, pick["frames"], pick["tracks"])
 

@@ -47,19 +47,61 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         description="Simulate pedestrian and vehicle scenes with exact ground truth and write a dataset.",
     )
     p.add_argument("--n", type=int, default=1000, help="number of scenes (default 1000)")
-    p.add_argument("--out", type=Path, default=Path("data/sim"), help="dataset folder (default data/sim)")
-    p.add_argument("--seed", type=int, default=0, help="run seed; same seed and config, same dataset (default 0)")
+    p.add_argument(
+        "--out", type=Path, default=Path("data/sim"), help="dataset folder (default data/sim)"
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="run seed; same seed and config, same dataset (default 0)",
+    )
     p.add_argument("--backend", default="sumo", help="simulator: sumo (default)")
     p.add_argument("--map", default=None, help="road network: grid (default), spider or rand")
-    p.add_argument("--map-size", type=int, default=None, help="grid junctions per side / spider arms (default 4)")
-    p.add_argument("--map-spacing", type=float, default=None, help="block length in metres (default 100)")
-    p.add_argument("--frames", type=int, default=200, help="frames per scene (default 200 = 100 observed + 100 predicted)")
+    p.add_argument(
+        "--map-size",
+        type=int,
+        default=None,
+        help="grid junctions per side / spider arms (default 4)",
+    )
+    p.add_argument(
+        "--map-spacing", type=float, default=None, help="block length in metres (default 100)"
+    )
+    p.add_argument(
+        "--frames",
+        type=int,
+        default=200,
+        help="frames per scene (default 200 = 100 observed + 100 predicted)",
+    )
     p.add_argument("--fps", type=float, default=10.0, help="frame rate in Hz (default 10)")
-    p.add_argument("--camera", default=None, choices=None, help="ego (camera on a moving car, default) or static (fixed at a crossing)")
-    p.add_argument("--preset", default="urban", help=f"scenario preset: {', '.join(SCENARIO_PRESETS)} (default urban)")
-    p.add_argument("--noise", default=None, help="positioning noise: a preset (phone, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... or JSON")
-    p.add_argument("--warmup", type=float, default=None, help="seconds simulated before the first recorded frame (default 200)")
-    p.add_argument("--scenes-per-sim", type=int, default=100, help="scenes cut from one simulation (default 100)")
+    p.add_argument(
+        "--camera",
+        default=None,
+        choices=None,
+        help="ego (camera on a moving car, default) or static (fixed at a crossing)",
+    )
+    p.add_argument(
+        "--preset",
+        default="urban",
+        help=f"scenario preset: {', '.join(SCENARIO_PRESETS)} (default urban)",
+    )
+    p.add_argument(
+        "--noise",
+        default=None,
+        help="positioning noise: a preset (phone, vehicle-gnss, rtk, lidar, clean), TYPE=PRESET,... or JSON",
+    )
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=None,
+        help="seconds simulated before the first recorded frame (default 200)",
+    )
+    p.add_argument(
+        "--scenes-per-sim",
+        type=int,
+        default=100,
+        help="scenes cut from one simulation (default 100)",
+    )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
@@ -69,8 +111,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
     cfg = apply_preset(GeneratorConfig(), a.preset)
-    cfg = replace(cfg, n=a.n, seed=a.seed, backend=a.backend, frames=a.frames, fps=a.fps, scenes_per_sim=a.scenes_per_sim)
-    m = {k: v for k, v in (("kind", a.map), ("size", a.map_size), ("spacing", a.map_spacing)) if v is not None}
+    cfg = replace(
+        cfg,
+        n=a.n,
+        seed=a.seed,
+        backend=a.backend,
+        frames=a.frames,
+        fps=a.fps,
+        scenes_per_sim=a.scenes_per_sim,
+    )
+    m = {
+        k: v
+        for k, v in (("kind", a.map), ("size", a.map_size), ("spacing", a.map_spacing))
+        if v is not None
+    }
     if m:
         cfg = replace(cfg, map=replace(cfg.map, **m))
     if a.warmup is not None:
@@ -105,7 +159,9 @@ def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) 
     existing = out / MANIFEST
     if out.is_dir() and any(out.iterdir()):
         if not existing.is_file():
-            raise SimgenError(f"--out {out} is not empty and holds no OST-Sim dataset; choose an empty or new folder")
+            raise SimgenError(
+                f"--out {out} is not empty and holds no OST-Sim dataset; choose an empty or new folder"
+            )
         if overwrite:
             read_manifest(out)  # refuse to delete anything that is not ours
             for name in (*TABLES, "maps"):
@@ -120,17 +176,28 @@ def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) 
                 )
             return manifest
         else:
-            raise SimgenError(f"a dataset already exists in {out}; pass --resume to continue it or --overwrite to replace it")
+            raise SimgenError(
+                f"a dataset already exists in {out}; pass --resume to continue it or --overwrite to replace it"
+            )
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".write-test"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise SimgenError(f"cannot write to --out {out} ({exc.strerror}); choose a writable folder") from None
+        raise SimgenError(
+            f"cannot write to --out {out} ({exc.strerror}); choose a writable folder"
+        ) from None
     return {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "config": cfg.to_dict(), "seed": cfg.seed,
-        "n_scenes": cfg.n, "n_chunks": cfg.n_chunks, "versions": versions(), "shards": [], "complete": False,
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config": cfg.to_dict(),
+        "seed": cfg.seed,
+        "n_scenes": cfg.n,
+        "n_chunks": cfg.n_chunks,
+        "versions": versions(),
+        "shards": [],
+        "complete": False,
     }
 
 
@@ -139,7 +206,8 @@ def verified_chunks(out: Path, manifest: dict[str, Any]) -> set[int]:
     good = []
     for rec in manifest["shards"]:
         ok = all(
-            (out / f["path"]).is_file() and sha256(out / f["path"]) == f["sha256"] for f in rec["files"].values()
+            (out / f["path"]).is_file() and sha256(out / f["path"]) == f["sha256"]
+            for f in rec["files"].values()
         )
         if ok:
             good.append(rec)
@@ -199,8 +267,14 @@ def _map_dir_name(cfg: GeneratorConfig) -> str:
 
 
 # -- driver ---------------------------------------------------------------------------
-def generate(cfg: GeneratorConfig, out: Path, workers: int = 1, resume: bool = False,
-             overwrite: bool = False, progress: bool = True) -> dict[str, Any]:
+def generate(
+    cfg: GeneratorConfig,
+    out: Path,
+    workers: int = 1,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Generate (or finish) the dataset ``out``; returns the final manifest."""
     from tqdm import tqdm
 
@@ -218,8 +292,14 @@ def generate(cfg: GeneratorConfig, out: Path, workers: int = 1, resume: bool = F
         manifest["complete"] = False
     write_json_atomic(out / MANIFEST, manifest)
     cfg_dict = cfg.to_dict()
-    bar = tqdm(total=cfg.n, initial=sum(len(cfg.chunk_scenes(c)) for c in done), unit="scene",
-               disable=not progress, desc="simulating", file=sys.stderr)
+    bar = tqdm(
+        total=cfg.n,
+        initial=sum(len(cfg.chunk_scenes(c)) for c in done),
+        unit="scene",
+        disable=not progress,
+        desc="simulating",
+        file=sys.stderr,
+    )
 
     def finish(record: dict[str, Any]) -> None:
         manifest["shards"].append(record)
@@ -232,7 +312,9 @@ def generate(cfg: GeneratorConfig, out: Path, workers: int = 1, resume: bool = F
             for c in todo:
                 finish(produce_chunk(cfg_dict, c, str(out)))
         else:
-            with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(todo)), mp_context=get_context("spawn")
+            ) as pool:
                 pending = {pool.submit(produce_chunk, cfg_dict, c, str(out)) for c in todo}
                 while pending:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -270,8 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cfg = config_from_args(args)
     t0 = time.perf_counter()
-    manifest = generate(cfg, args.out, workers=args.workers, resume=args.resume,
-                        overwrite=args.overwrite, progress=not args.quiet)
+    manifest = generate(
+        cfg,
+        args.out,
+        workers=args.workers,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+    )
     print(summary(manifest, time.perf_counter() - t0, args.out))
     return 0
 

@@ -67,8 +67,9 @@ def load_map(map_dir: Path) -> MapLayers:
     import sumolib
 
     try:
-        net = sumolib.net.readNet(str(map_dir / "net.net.xml"), withInternal=True,
-                                  withPedestrianConnections=True)
+        net = sumolib.net.readNet(
+            str(map_dir / "net.net.xml"), withInternal=True, withPedestrianConnections=True
+        )
         meta = json.loads((map_dir / "map.json").read_text())
     except (OSError, ValueError, SAXException) as exc:
         raise SimgenError(
@@ -93,8 +94,9 @@ def load_map(map_dir: Path) -> MapLayers:
             layer.append(np.asarray(poly.exterior.coords))
             if fn == "" and not walk_only:
                 marks.append(shape)
-    buildings = [(np.asarray(b["shape"], dtype=float), float(b["height"]))
-                 for b in meta.get("buildings", [])]
+    buildings = [
+        (np.asarray(b["shape"], dtype=float), float(b["height"])) for b in meta.get("buildings", [])
+    ]
     return MapLayers(drive, walk, marks, buildings)
 
 
@@ -108,8 +110,14 @@ def fov_ground(P: np.ndarray, size: tuple[int, int], near: float, far: float) ->
     """
     (W, H), rows = size, P[:, [0, 1, 3]]  # columns for x, y and 1 (z = 0)
     one = np.array([0.0, 0.0, 1.0])
-    planes = [rows[2] - near * one, far * one - rows[2], rows[0], W * rows[2] - rows[0],
-              rows[1], H * rows[2] - rows[1]]
+    planes = [
+        rows[2] - near * one,
+        far * one - rows[2],
+        rows[0],
+        W * rows[2] - rows[0],
+        rows[1],
+        H * rows[2] - rows[1],
+    ]
     centre = -np.linalg.solve(P[:, :3], P[:, 3])[:2]  # camera position
     poly = centre + 2 * far * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
     for a in planes:  # Sutherland-Hodgman against one half-plane
@@ -127,16 +135,18 @@ def fov_ground(P: np.ndarray, size: tuple[int, int], near: float, far: float) ->
     return poly
 
 
-def project_points(P: np.ndarray, extrinsic: np.ndarray, xyz: np.ndarray,
-                   near: float) -> np.ndarray:
+def project_points(
+    P: np.ndarray, extrinsic: np.ndarray, xyz: np.ndarray, near: float
+) -> np.ndarray:
     """Project world points (K, 3) with ``P`` (3, 4); NaN where camera depth <= ``near``."""
     hom = xyz @ P[:, :3].T + P[:, 3]
     depth = xyz @ extrinsic[2, :3] + extrinsic[2, 3]
     return hom[:, :2] / np.where(depth > near, depth, np.nan)[:, None]
 
 
-def building_silhouettes(P: np.ndarray, extrinsic: np.ndarray, layers: MapLayers, near: float,
-                         reach: float) -> list[np.ndarray]:
+def building_silhouettes(
+    P: np.ndarray, extrinsic: np.ndarray, layers: MapLayers, near: float, reach: float
+) -> list[np.ndarray]:
     """Image outlines of buildings in front of the camera (hulls of projected prisms), far first.
 
     Each footprint is first cut to the half-plane where both its ground and roof points have
@@ -155,7 +165,8 @@ def building_silhouettes(P: np.ndarray, extrinsic: np.ndarray, layers: MapLayers
         a = centre[:2] + (near + 0.05 + worst) / norm * fwd
         b = centre[:2] + reach * fwd
         part = shapely.Polygon(shape).intersection(
-            shapely.Polygon([a + side, a - side, b - side, b + side]))
+            shapely.Polygon([a + side, a - side, b - side, b + side])
+        )
         for piece in getattr(part, "geoms", [part]):
             if piece.geom_type != "Polygon" or piece.area < 0.5:
                 continue
@@ -174,8 +185,9 @@ def _status(scene: Scene, f: int) -> np.ndarray:
     return np.where(~scene.present[f], 2, np.where(scene.visible[f], 0, 1))
 
 
-def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, far: float,
-                  radius: float) -> None:
+def draw_birdseye(
+    ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, far: float, radius: float
+) -> None:
     """The left panel: map, camera and frustum, agents at ``f``, exact and GPS tracks."""
     from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.patches import Polygon
@@ -185,14 +197,39 @@ def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float,
     ax.set_facecolor(C_BG)
     ax.add_collection(PolyCollection(layers.drive, facecolors=C_DRIVE, edgecolors="none", zorder=1))
     ax.add_collection(PolyCollection(layers.walk, facecolors=C_WALK, edgecolors="none", zorder=1.5))
-    ax.add_collection(LineCollection(layers.marks, colors="white", linewidths=0.6,
-                                     linestyles=(0, (4, 4)), alpha=0.7, zorder=1.6))
-    ax.add_collection(PolyCollection([b for b, _ in layers.buildings], facecolors=C_BLD,
-                                     edgecolors="#8f7d64", linewidths=0.6, zorder=2))
+    ax.add_collection(
+        LineCollection(
+            layers.marks,
+            colors="white",
+            linewidths=0.6,
+            linestyles=(0, (4, 4)),
+            alpha=0.7,
+            zorder=1.6,
+        )
+    )
+    ax.add_collection(
+        PolyCollection(
+            [b for b, _ in layers.buildings],
+            facecolors=C_BLD,
+            edgecolors="#8f7d64",
+            linewidths=0.6,
+            zorder=2,
+        )
+    )
     fov = fov_ground(scene.P[f], scene.image_size, near, far)
     if len(fov):
-        ax.add_patch(Polygon(fov, closed=True, facecolor=C_CAM, alpha=0.12, edgecolor=C_CAM,
-                             linewidth=1.0, linestyle="--", zorder=2.5))
+        ax.add_patch(
+            Polygon(
+                fov,
+                closed=True,
+                facecolor=C_CAM,
+                alpha=0.12,
+                edgecolor=C_CAM,
+                linewidth=1.0,
+                linestyle="--",
+                zorder=2.5,
+            )
+        )
     path = scene.ego_pose[:, :2]
     ax.plot(path[:, 0], path[:, 1], color=C_CAM, lw=2.6, alpha=0.55, zorder=3.6)
     ax.plot(*path[0], marker="s", ms=6, color=C_CAM, alpha=0.8, zorder=3.6)
@@ -200,28 +237,64 @@ def draw_birdseye(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float,
     status = _status(scene, f)
     colours = np.array([C_IN, C_OUT, C_ABSENT])[status]
     for i in range(scene.n_agents):
-        ax.plot(scene.pos[:, i, 0], scene.pos[:, i, 1], color=colours[i], lw=1.2, alpha=0.85,
-                zorder=3.5)
+        ax.plot(
+            scene.pos[:, i, 0], scene.pos[:, i, 1], color=colours[i], lw=1.2, alpha=0.85, zorder=3.5
+        )
         gps = np.where(scene.gps_valid[:, i, None], scene.gps[:, i], np.nan)
-        ax.plot(gps[:, 0], gps[:, 1], color=colours[i], lw=0.8, ls=":", marker=".", ms=2.5,
-                alpha=0.75, zorder=3.4)
+        ax.plot(
+            gps[:, 0],
+            gps[:, 1],
+            color=colours[i],
+            lw=0.8,
+            ls=":",
+            marker=".",
+            ms=2.5,
+            alpha=0.75,
+            zorder=3.4,
+        )
     here = np.flatnonzero(status < 2)
     if len(here):
         corners = box_corners(scene.pos[f, here], scene.heading[f, here], scene.size[here])
         corners = corners[:, :4, :2]  # ground corners
-        ax.add_collection(PolyCollection(list(corners), facecolors=colours[here], alpha=0.9,
-                                         edgecolors="black", linewidths=0.7, zorder=5))
+        ax.add_collection(
+            PolyCollection(
+                list(corners),
+                facecolors=colours[here],
+                alpha=0.9,
+                edgecolors="black",
+                linewidths=0.7,
+                zorder=5,
+            )
+        )
         front = corners[:, :2].mean(axis=1)  # corners 0, 1 are the front ones
-        ax.add_collection(LineCollection(np.stack([scene.pos[f, here, :2], front], axis=1),
-                                         colors="black", linewidths=0.7, zorder=5.1))
+        ax.add_collection(
+            LineCollection(
+                np.stack([scene.pos[f, here, :2], front], axis=1),
+                colors="black",
+                linewidths=0.7,
+                zorder=5.1,
+            )
+        )
         small = here[scene.size[here, 0] < 2.5]  # pedestrians, bicycles: a dot to find them by
-        ax.scatter(scene.pos[f, small, 0], scene.pos[f, small, 1], s=16, c=colours[small],
-                   edgecolors="black", linewidths=0.6, zorder=5.2)
+        ax.scatter(
+            scene.pos[f, small, 0],
+            scene.pos[f, small, 1],
+            s=16,
+            c=colours[small],
+            edgecolors="black",
+            linewidths=0.6,
+            zorder=5.2,
+        )
     lo = np.minimum(path[f] - radius, np.nanmin(path, axis=0) - 15.0)
     hi = np.maximum(path[f] + radius, np.nanmax(path, axis=0) + 15.0)
     mid, half = (lo + hi) / 2, float((hi - lo).max() / 2)
-    ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half),
-           aspect="equal", xlabel="x east (m)", ylabel="y north (m)")
+    ax.set(
+        xlim=(mid[0] - half, mid[0] + half),
+        ylim=(mid[1] - half, mid[1] + half),
+        aspect="equal",
+        xlabel="x east (m)",
+        ylabel="y north (m)",
+    )
     ax.set_title("bird's-eye view (world frame)", fontsize=11)
 
 
@@ -242,8 +315,13 @@ def draw_image(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, fa
         uv = hz[:, :2] / hz[:, 2:]
         slope = (uv[1, 1] - uv[0, 1]) / (uv[1, 0] - uv[0, 0])
         v0 = uv[0, 1] + slope * (0 - uv[0, 0])
-        ground = Polygon([(0, v0), (W, v0 + slope * W), (W, H), (0, H)], facecolor="#f3f1ec",
-                         edgecolor="#b5b5b5", lw=0.8, zorder=0.6)
+        ground = Polygon(
+            [(0, v0), (W, v0 + slope * W), (W, H), (0, H)],
+            facecolor="#f3f1ec",
+            edgecolor="#b5b5b5",
+            lw=0.8,
+            zorder=0.6,
+        )
         ax.add_patch(ground)
         ground.set_clip_path(clip)
     for poly in layers.drive:  # road outlines on the ground, densified so they bend right
@@ -262,24 +340,48 @@ def draw_image(ax: Any, scene: Scene, f: int, layers: MapLayers, near: float, fa
     for i in np.flatnonzero(status == 1):
         (u, v), box = scene.center2d[f, i], scene.box2d[f, i]
         if np.isfinite(box).all():
-            ax.add_patch(Rectangle(box[:2], box[2] - box[0], box[3] - box[1], fill=False,
-                                   edgecolor=C_OUT, lw=1.0, ls="--", alpha=0.8, zorder=3))
+            ax.add_patch(
+                Rectangle(
+                    box[:2],
+                    box[2] - box[0],
+                    box[3] - box[1],
+                    fill=False,
+                    edgecolor=C_OUT,
+                    lw=1.0,
+                    ls="--",
+                    alpha=0.8,
+                    zorder=3,
+                )
+            )
         if np.isfinite(u):
             ax.plot(u, v, marker="x", ms=6, mew=1.5, color=C_OUT, zorder=3.5)
-    placed: list[tuple[float, float, float, float]] = []  # label boxes, to stack rather than overlap
+    placed: list[
+        tuple[float, float, float, float]
+    ] = []  # label boxes, to stack rather than overlap
     cw, lh = W / 150, H / 36  # about one character's width and a label's height, in pixels
     for i in sorted(np.flatnonzero(status == 0), key=lambda i: tuple(scene.box2d[f, i, [1, 0]])):
         x1, y1, x2, y2 = scene.box2d[f, i]
-        ax.add_patch(Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, edgecolor=C_IN, lw=1.8,
-                               zorder=4))
+        ax.add_patch(
+            Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, edgecolor=C_IN, lw=1.8, zorder=4)
+        )
         ax.plot(*scene.center2d[f, i], marker="o", ms=3, color=C_IN, zorder=4)
         label, x, y = str(scene.agent_type[i]), max(x1, 0.0), max(y1, 0.0) - 6
         w = cw * len(label)
         while any(x < b1 and a1 < x + w and y - lh < d1 and c1 < y for a1, b1, c1, d1 in placed):
             y -= lh
         placed.append((x, x + w, y - lh, y))
-        ax.text(x, y, label, fontsize=7, color="white", va="bottom", ha="left", zorder=4.5,
-                clip_on=True, bbox={"boxstyle": "square,pad=0.15", "fc": C_IN, "ec": "none"})
+        ax.text(
+            x,
+            y,
+            label,
+            fontsize=7,
+            color="white",
+            va="bottom",
+            ha="left",
+            zorder=4.5,
+            clip_on=True,
+            bbox={"boxstyle": "square,pad=0.15", "fc": C_IN, "ec": "none"},
+        )
     ax.add_patch(Rectangle((0, 0), W, H, fill=False, edgecolor="black", lw=1.2, zorder=6))
     ax.set(xlim=(-m, W + m), ylim=(H + m, -m), aspect="equal", xlabel="u (px)", ylabel="v (px)")
     ax.set_title(f"camera image plane, {W} x {H} px", fontsize=11)
@@ -293,19 +395,35 @@ def legend_handles() -> list[Any]:
         Patch(color=C_DRIVE, label="driving lane / junction"),
         Patch(color=C_WALK, label="sidewalk / crossing"),
         Patch(fc=C_BLD, ec="#8f7d64", label="building"),
-        Patch(facecolor=C_CAM, alpha=0.25, edgecolor=C_CAM, ls="--", label="field of view on the ground (to far)"),
-        Line2D([], [], color=C_CAM, lw=2.2, alpha=0.6, marker="o", ms=7,
-               label="camera path (square: start), pose"),
+        Patch(
+            facecolor=C_CAM,
+            alpha=0.25,
+            edgecolor=C_CAM,
+            ls="--",
+            label="field of view on the ground (to far)",
+        ),
+        Line2D(
+            [],
+            [],
+            color=C_CAM,
+            lw=2.2,
+            alpha=0.6,
+            marker="o",
+            ms=7,
+            label="camera path (square: start), pose",
+        ),
         Patch(fc=C_IN, ec="black", label="agent in sight"),
         Patch(fc=C_OUT, ec="black", label="agent out of sight"),
         Line2D([], [], color="black", lw=1.2, label="exact track"),
-        Line2D([], [], color="black", lw=0.8, ls=":", marker=".", ms=4,
-               label="GPS track (valid fixes)"),
+        Line2D(
+            [], [], color="black", lw=0.8, ls=":", marker=".", ms=4, label="GPS track (valid fixes)"
+        ),
         Line2D([], [], color=C_ABSENT, lw=1.2, label="track, agent absent at this frame"),
         Patch(fill=False, edgecolor=C_IN, lw=1.8, label="image: box2d in sight"),
         Patch(fill=False, edgecolor=C_OUT, ls="--", label="image: exact box2d out of sight"),
-        Line2D([], [], color=C_OUT, ls="", marker="x", mew=1.5,
-               label="image: center2d out of sight"),
+        Line2D(
+            [], [], color=C_OUT, ls="", marker="x", mew=1.5, label="image: center2d out of sight"
+        ),
         Line2D([], [], color=C_IN, lw=1.0, alpha=0.4, label="image: visual track (in sight)"),
     ]
 
@@ -329,16 +447,27 @@ def render(scene: Scene, f: int, layers: MapLayers, cam_cfg: dict[str, Any], out
         f"scene {scene.scene_id}  |  map {scene.map}  |  backend {scene.backend}{cam}  |  "
         f"frame {f}/{scene.n_frames - 1} (t = {scene.time[f]:.1f} s)  |  "
         f"{int((status == 0).sum())} in sight, {int((status == 1).sum())} out of sight",
-        fontsize=13, y=0.975,
+        fontsize=13,
+        y=0.975,
     )
-    fig.legend(handles=legend_handles(), loc="lower left", bbox_to_anchor=(0.49, 0.01), ncol=3,
-               fontsize=9, frameon=False, handlelength=2.4, columnspacing=1.6)
+    fig.legend(
+        handles=legend_handles(),
+        loc="lower left",
+        bbox_to_anchor=(0.49, 0.01),
+        ncol=3,
+        fontsize=9,
+        frameon=False,
+        handlelength=2.4,
+        columnspacing=1.6,
+    )
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:
         fig.savefig(tmp, format="png", dpi=DPI)
         os.replace(tmp, out)
     except OSError as exc:
-        raise SimgenError(f"cannot write --out {out} ({exc.strerror}); choose a writable path") from None
+        raise SimgenError(
+            f"cannot write --out {out} ({exc.strerror}); choose a writable path"
+        ) from None
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -365,13 +494,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         description="Draw one scene of a dataset (bird's-eye view and camera image) as a PNG.",
     )
     p.add_argument("dataset", nargs="?", type=Path, help="dataset folder made by simgen.generate")
-    p.add_argument("--scene", type=int, default=0,
-                   help="scene index in the dataset, 0-based (default 0)")
-    p.add_argument("--frame", type=int, default=None,
-                   help="frame shown, 0-based (default: the middle frame)")
+    p.add_argument(
+        "--scene", type=int, default=0, help="scene index in the dataset, 0-based (default 0)"
+    )
+    p.add_argument(
+        "--frame", type=int, default=None, help="frame shown, 0-based (default: the middle frame)"
+    )
     p.add_argument("--out", type=Path, required=True, help="PNG file to write, about 1800 x 800 px")
-    p.add_argument("--noise-figure", action="store_true",
-                   help="instead, draw the noise-model figure (DATASET optional) to --out")
+    p.add_argument(
+        "--noise-figure",
+        action="store_true",
+        help="instead, draw the noise-model figure (DATASET optional) to --out",
+    )
     return p.parse_args(argv)
 
 
@@ -381,8 +515,10 @@ def noise_figure(out: Path, dataset: Path | None) -> None:
     except ModuleNotFoundError as exc:
         if exc.name != "simgen.noise_figure":
             raise
-        raise SimgenError("simgen.noise_figure is missing from this install, so --noise-figure "
-                          "cannot run; update simgen") from None
+        raise SimgenError(
+            "simgen.noise_figure is missing from this install, so --noise-figure "
+            "cannot run; update simgen"
+        ) from None
     plot_noise_types(out, seed=0, dataset=None if dataset is None else str(dataset))
 
 
@@ -391,19 +527,24 @@ def preview(dataset: Path, scene_index: int, out: Path, frame: int | None = None
     from simgen.dataset import Dataset
 
     if not dataset.is_dir():
-        raise SimgenError(f"dataset folder {dataset} does not exist; "
-                          "pass a folder made by `python -m simgen.generate`")
+        raise SimgenError(
+            f"dataset folder {dataset} does not exist; "
+            "pass a folder made by `python -m simgen.generate`"
+        )
     ds = Dataset(dataset)
     if not 0 <= scene_index < len(ds):
-        raise SimgenError(f"--scene {scene_index} is out of range: {dataset} has {len(ds)} scenes, "
-                          f"pass 0 to {len(ds) - 1}")
+        raise SimgenError(
+            f"--scene {scene_index} is out of range: {dataset} has {len(ds)} scenes, "
+            f"pass 0 to {len(ds) - 1}"
+        )
     check_out(out)
     scene = ds[scene_index]
     T = scene.n_frames
     f = T // 2 if frame is None else frame
     if not 0 <= f < T:
-        raise SimgenError(f"--frame {f} is out of range: scene {scene.scene_id} has {T} frames, "
-                          f"pass 0 to {T - 1}")
+        raise SimgenError(
+            f"--frame {f} is out of range: scene {scene.scene_id} has {T} frames, pass 0 to {T - 1}"
+        )
     cfg = ds.manifest.get("config", {})
     seed = ds.manifest.get("seed", cfg.get("seed"))
     layers = load_map(find_map_dir(dataset, scene.map, seed))
@@ -420,8 +561,10 @@ def main(argv: list[str] | None = None) -> int:
         noise_figure(args.out, args.dataset)
     else:
         if args.dataset is None:
-            raise SimgenError("no DATASET given; pass a dataset folder, "
-                              "e.g. `python -m simgen.preview data/sim --out scene.png`")
+            raise SimgenError(
+                "no DATASET given; pass a dataset folder, "
+                "e.g. `python -m simgen.preview data/sim --out scene.png`"
+            )
         preview(args.dataset, args.scene, args.out, args.frame)
     print(f"wrote {args.out}")
     return 0

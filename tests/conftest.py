@@ -20,9 +20,25 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 # The flags of ``tiny_dataset`` (add ``--out``); 4 scenes in 2 chunks.
-TINY_FLAGS = ["--n", "4", "--frames", "30", "--scenes-per-sim", "2", "--warmup", "60", "--seed", "3", "--quiet"]
+TINY_FLAGS = [
+    "--n",
+    "4",
+    "--frames",
+    "30",
+    "--scenes-per-sim",
+    "2",
+    "--warmup",
+    "60",
+    "--seed",
+    "3",
+    "--quiet",
+]
 
-SORT_KEYS = {"scenes": ["scene_id"], "frames": ["scene_id", "frame"], "tracks": ["scene_id", "frame", "agent_id"]}
+SORT_KEYS = {
+    "scenes": ["scene_id"],
+    "frames": ["scene_id", "frame"],
+    "tracks": ["scene_id", "frame", "agent_id"],
+}
 
 
 def _env() -> dict[str, str]:
@@ -31,11 +47,17 @@ def _env() -> dict[str, str]:
     return env
 
 
-def run_generate(args: list[str], timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess:
+def run_generate(
+    args: list[str], timeout: float = 120, check: bool = True
+) -> subprocess.CompletedProcess:
     """Run ``python -m simgen.generate ARGS`` in a subprocess and return its result."""
     proc = subprocess.run(
         [sys.executable, "-m", "simgen.generate", *map(str, args)],
-        cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=timeout,
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
     if check and proc.returncode != 0:
         raise AssertionError(f"generate {args} exited {proc.returncode}:\n{proc.stderr}")
@@ -46,7 +68,11 @@ def popen_generate(args: list[str]) -> subprocess.Popen:
     """Start ``python -m simgen.generate ARGS`` in its own session (kill it with os.killpg)."""
     return subprocess.Popen(
         [sys.executable, "-m", "simgen.generate", *map(str, args)],
-        cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=ROOT,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         start_new_session=True,
     )
 

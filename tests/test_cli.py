@@ -27,7 +27,19 @@ from simgen.errors import SimgenError
 from simgen.generate import main
 
 # Flags for the kill/resume runs: 8 one-scene chunks, so a run can be stopped between shards.
-KILL_FLAGS = ["--n", "8", "--frames", "30", "--scenes-per-sim", "1", "--warmup", "60", "--seed", "11", "--quiet"]
+KILL_FLAGS = [
+    "--n",
+    "8",
+    "--frames",
+    "30",
+    "--scenes-per-sim",
+    "1",
+    "--warmup",
+    "60",
+    "--seed",
+    "11",
+    "--quiet",
+]
 
 
 def tiny(out: Path, *extra: str) -> list[str]:
@@ -47,21 +59,39 @@ def fails(capsys, argv: list[str]) -> str:
 
 def snapshot(root: Path) -> dict[str, tuple[int, int]]:
     """Every file of a dataset with its size and mtime, to check a refused run touched nothing."""
-    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def inodes(root: Path, chunks) -> dict[str, int]:
-    return {f"{t}/{c}": (root / t / f"part-{c:05d}.parquet").stat().st_ino
-            for c in chunks for t in ("scenes", "frames", "tracks")}
+    return {
+        f"{t}/{c}": (root / t / f"part-{c:05d}.parquet").stat().st_ino
+        for c in chunks
+        for t in ("scenes", "frames", "tracks")
+    }
 
 
 # -- help and summary ---------------------------------------------------------------
 def test_help():
     proc = run_generate(["--help"])
     assert proc.stdout.startswith("usage: python -m simgen.generate")
-    for flag in ("--n", "--out", "--seed", "--backend", "--map", "--frames", "--fps", "--camera",
-                 "--preset", "--workers", "--resume", "--overwrite"):
+    for flag in (
+        "--n",
+        "--out",
+        "--seed",
+        "--backend",
+        "--map",
+        "--frames",
+        "--fps",
+        "--camera",
+        "--preset",
+        "--workers",
+        "--resume",
+        "--overwrite",
+    ):
         assert re.search(rf"{flag}\b", proc.stdout), flag
 
 
@@ -106,8 +136,10 @@ def test_overwrite_replaces_dataset_and_shows_progress(tiny_dataset, tmp_path):
 def test_same_dataset_with_one_and_two_workers(tiny_dataset, tmp_path):
     run_generate(tiny(tmp_path / "w2", "--workers", "2"))
     assert_same_dataset(tiny_dataset, tmp_path / "w2")
-    stats = [[r["stats"] for r in json.loads((p / "manifest.json").read_text())["shards"]]
-             for p in (tiny_dataset, tmp_path / "w2")]
+    stats = [
+        [r["stats"] for r in json.loads((p / "manifest.json").read_text())["shards"]]
+        for p in (tiny_dataset, tmp_path / "w2")
+    ]
     assert stats[0] == stats[1]
 
 
@@ -140,7 +172,9 @@ def test_sigkill_then_resume_equals_uninterrupted(uninterrupted, tmp_path, worke
         if proc.poll() is None and not listed:
             os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate(timeout=30)
-    assert listed, f"the run ended (rc {proc.returncode}) before it could be killed; raise --n in KILL_FLAGS"
+    assert listed, (
+        f"the run ended (rc {proc.returncode}) before it could be killed; raise --n in KILL_FLAGS"
+    )
     assert proc.returncode == -signal.SIGKILL
     m = json.loads((out / "manifest.json").read_text())
     assert not m["complete"] and len(m["shards"]) < 8
@@ -170,7 +204,9 @@ def test_resume_repairs_truncated_shard(tiny_dataset, tmp_path):
     assert Dataset(ds)[0].scene_id == 0
 
 
-def test_repair_that_fails_leaves_dataset_marked_incomplete(tiny_dataset, tmp_path, capsys, monkeypatch):
+def test_repair_that_fails_leaves_dataset_marked_incomplete(
+    tiny_dataset, tmp_path, capsys, monkeypatch
+):
     import simgen.generate as gen
 
     ds = tmp_path / "ds"
@@ -206,23 +242,29 @@ def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, t
 
 
 # -- bad input: one line, exit 2, nothing written --------------------------------------
-@pytest.mark.parametrize(("argv", "message"), [
-    (["--n", "0"], r"--n must be at least 1"),
-    (["--n", "-3"], r"--n must be at least 1"),
-    (["--fps", "-5"], r"--fps must be in \(0, 100\]"),
-    (["--fps", "0"], r"--fps must be in"),
-    (["--frames", "1"], r"--frames must be at least 2"),
-    (["--backend", "carla"], r"unknown backend 'carla'; use one of: sumo"),
-    (["--backend", "highway"], r"backend 'highway' cannot write datasets yet; use --backend sumo"),
-    (["--preset", "moon"], r"unknown preset 'moon'; use one of: urban"),
-    (["--map", "moon"], r"unknown map 'moon'; use one of: grid"),
-    (["--camera", "drone"], r"unknown camera mode 'drone'; use ego or static"),
-    (["--noise", "bogus"], r"unknown noise preset 'bogus'; use one of"),
-    (["--workers", "0"], r"--workers must be at least 1"),
-    (["--resume", "--overwrite"], r"contradict each other; pass one of them"),
-    (["--n", "abc"], r"argument --n: invalid int value: 'abc'; see .*--help"),
-    (["--bogus-flag"], r"unrecognized arguments: --bogus-flag; see .*--help"),
-])
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--n", "0"], r"--n must be at least 1"),
+        (["--n", "-3"], r"--n must be at least 1"),
+        (["--fps", "-5"], r"--fps must be in \(0, 100\]"),
+        (["--fps", "0"], r"--fps must be in"),
+        (["--frames", "1"], r"--frames must be at least 2"),
+        (["--backend", "carla"], r"unknown backend 'carla'; use one of: sumo"),
+        (
+            ["--backend", "highway"],
+            r"backend 'highway' cannot write datasets yet; use --backend sumo",
+        ),
+        (["--preset", "moon"], r"unknown preset 'moon'; use one of: urban"),
+        (["--map", "moon"], r"unknown map 'moon'; use one of: grid"),
+        (["--camera", "drone"], r"unknown camera mode 'drone'; use ego or static"),
+        (["--noise", "bogus"], r"unknown noise preset 'bogus'; use one of"),
+        (["--workers", "0"], r"--workers must be at least 1"),
+        (["--resume", "--overwrite"], r"contradict each other; pass one of them"),
+        (["--n", "abc"], r"argument --n: invalid int value: 'abc'; see .*--help"),
+        (["--bogus-flag"], r"unrecognized arguments: --bogus-flag; see .*--help"),
+    ],
+)
 def test_bad_flag(capsys, tmp_path, argv, message):
     out = tmp_path / "ds"
     line = fails(capsys, ["--n", "1", "--quiet", "--out", out, *argv])
@@ -256,7 +298,9 @@ def test_out_not_writable(capsys, tmp_path, where):
             pytest.skip("no /proc")
         out = Path("/proc/ost-sim-test/ds")
     line = fails(capsys, ["--n", "1", "--out", out])
-    assert line.startswith(f"error: cannot write to --out {out} (") and line.endswith("; choose a writable folder")
+    assert line.startswith(f"error: cannot write to --out {out} (") and line.endswith(
+        "; choose a writable folder"
+    )
     assert not out.exists()
 
 
@@ -288,10 +332,13 @@ def test_refuses_a_folder_that_is_not_a_dataset(capsys, tmp_path, flag):
     assert (folder / "tracks" / "keep.parquet").read_text() == "not ours"
 
 
-@pytest.mark.parametrize(("manifest", "message"), [
-    ('{"format": "something-else"}', "is not an OST-Sim manifest"),
-    ("{truncated", "is corrupt (not valid JSON); delete"),
-])
+@pytest.mark.parametrize(
+    ("manifest", "message"),
+    [
+        ('{"format": "something-else"}', "is not an OST-Sim manifest"),
+        ("{truncated", "is corrupt (not valid JSON); delete"),
+    ],
+)
 def test_overwrite_refuses_a_foreign_or_corrupt_manifest(capsys, tmp_path, manifest, message):
     folder = tmp_path / "other"
     (folder / "scenes").mkdir(parents=True)

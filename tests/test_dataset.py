@@ -18,13 +18,61 @@ from simgen.errors import SimgenError
 from simgen.scene import Scene
 
 CONTRACT = {
-    "scenes": ["scene_id", "seed", "backend", "map", "fps", "n_frames", "width", "height", "K",
-               "lat0", "lon0", "noise"],
-    "frames": ["scene_id", "frame", "time", "ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch",
-               "ego_roll", "extrinsic", "P"],
-    "tracks": ["scene_id", "frame", "agent_id", "agent_type", "length", "width", "height", "x", "y",
-               "z", "heading", "gps_x", "gps_y", "gps_valid", "lat", "lon", "u", "v", "x1", "y1",
-               "x2", "y2", "depth", "in_fov", "occlusion", "visible"],
+    "scenes": [
+        "scene_id",
+        "seed",
+        "backend",
+        "map",
+        "fps",
+        "n_frames",
+        "width",
+        "height",
+        "K",
+        "lat0",
+        "lon0",
+        "noise",
+    ],
+    "frames": [
+        "scene_id",
+        "frame",
+        "time",
+        "ego_x",
+        "ego_y",
+        "ego_z",
+        "ego_yaw",
+        "ego_pitch",
+        "ego_roll",
+        "extrinsic",
+        "P",
+    ],
+    "tracks": [
+        "scene_id",
+        "frame",
+        "agent_id",
+        "agent_type",
+        "length",
+        "width",
+        "height",
+        "x",
+        "y",
+        "z",
+        "heading",
+        "gps_x",
+        "gps_y",
+        "gps_valid",
+        "lat",
+        "lon",
+        "u",
+        "v",
+        "x1",
+        "y1",
+        "x2",
+        "y2",
+        "depth",
+        "in_fov",
+        "occlusion",
+        "visible",
+    ],
 }
 META = ("scene_id", "seed", "backend", "map", "fps", "image_size", "lat0", "lon0")
 PER_FRAME = ("time", "ego_pose", "extrinsic", "P", "K")
@@ -46,7 +94,9 @@ def simulated(tiny_dataset) -> dict[int, Scene]:
     return scenes
 
 
-def corrupt_copy(src: Path, dst: Path, table: str = "tracks", chunk: int = 1, keep: float = 0.5) -> Path:
+def corrupt_copy(
+    src: Path, dst: Path, table: str = "tracks", chunk: int = 1, keep: float = 0.5
+) -> Path:
     """A copy of ``src`` with one shard truncated to ``keep`` of its bytes; returns that shard."""
     shutil.copytree(src, dst)
     shard = dst / table / f"part-{chunk:05d}.parquet"
@@ -59,10 +109,15 @@ def _eq(a, b, what: str) -> None:
     a, b = np.asarray(a), np.asarray(b)
     assert a.shape == b.shape, f"{what}: shape {a.shape} != {b.shape}"
     if a.dtype.kind in "fc" or b.dtype.kind in "fc":
-        np.testing.assert_array_equal(a.astype(np.float64), b.astype(np.float64), err_msg=what)  # NaN == NaN
+        np.testing.assert_array_equal(
+            a.astype(np.float64), b.astype(np.float64), err_msg=what
+        )  # NaN == NaN
     else:
-        np.testing.assert_array_equal(a.astype(str) if a.dtype.kind in "OUS" else a,
-                                      b.astype(str) if b.dtype.kind in "OUS" else b, err_msg=what)
+        np.testing.assert_array_equal(
+            a.astype(str) if a.dtype.kind in "OUS" else a,
+            b.astype(str) if b.dtype.kind in "OUS" else b,
+            err_msg=what,
+        )
 
 
 def assert_scene_equal(orig: Scene, back: Scene) -> None:
@@ -96,7 +151,11 @@ def assert_scene_equal(orig: Scene, back: Scene) -> None:
         _eq(a, b, field.name)
     for name, arr in orig.extras.items():
         assert name in back.extras, f"extra {name} not read back"
-        _eq(np.asarray(arr)[:, j][orig.present[:, j]], back.extras[name][:, k][back.present[:, k]], name)
+        _eq(
+            np.asarray(arr)[:, j][orig.present[:, j]],
+            back.extras[name][:, k][back.present[:, k]],
+            name,
+        )
 
 
 def test_read_back_equals_simulated(tiny_dataset, simulated):
@@ -200,7 +259,9 @@ def test_not_a_dataset(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(SimgenError, match="not an OST-Sim manifest"):
         Dataset(tmp_path)
-    (tmp_path / "manifest.json").write_text(json.dumps({"format": "ost-sim", "format_version": 999}))
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"format": "ost-sim", "format_version": 999})
+    )
     with pytest.raises(SimgenError, match="format version 999"):
         Dataset(tmp_path)
 

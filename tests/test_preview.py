@@ -35,9 +35,17 @@ def static_dataset(tmp_path_factory) -> Path:
 
 
 def run_preview(*args: object) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    return subprocess.run([sys.executable, "-m", "simgen.preview", *map(str, args)], cwd=ROOT,
-                          env=env, capture_output=True, text=True, timeout=60)
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "simgen.preview", *map(str, args)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def read_png(path: Path) -> np.ndarray:
@@ -61,14 +69,16 @@ def test_cli_writes_png(dataset: Path, tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     img = read_png(out)
     assert img.shape == (800, 1800, 3)
-    packed = (img[..., 0].astype(np.int32) << 16) | (img[..., 1].astype(np.int32) << 8) | img[..., 2]
+    packed = (
+        (img[..., 0].astype(np.int32) << 16) | (img[..., 1].astype(np.int32) << 8) | img[..., 2]
+    )
     colours = np.unique(packed)
     assert len(colours) > 50, f"only {len(colours)} colours"
     # Both panels are drawn: neither half of the figure is blank.
     for half in (img[:, :900], img[:, 900:]):
         assert (half.reshape(-1, 3) != half[0, 0]).any(axis=1).mean() > 0.2
     # The driving-lane colour fills part of the bird's-eye view.
-    lane = np.array([int(preview.C_DRIVE[k:k + 2], 16) for k in (1, 3, 5)])
+    lane = np.array([int(preview.C_DRIVE[k : k + 2], 16) for k in (1, 3, 5)])
     assert (np.abs(img[:, :800].astype(int) - lane).sum(axis=2) < 6).mean() > 0.01
     assert sorted(p.name for p in out.parent.iterdir()) == ["scene.png"]  # no temp file left
 
@@ -91,12 +101,15 @@ def test_missing_dataset(tmp_path: Path) -> None:
     assert "does not exist" in line and str(tmp_path / "nope") in line
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["--frame", "20"], "--frame 20"),
-    (["--frame", "-1"], "--frame -1"),
-    (["--out-is-dir"], "is a folder"),
-    (["--out-not-png"], "must end in .png"),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--frame", "20"], "--frame 20"),
+        (["--frame", "-1"], "--frame -1"),
+        (["--out-is-dir"], "is a folder"),
+        (["--out-not-png"], "must end in .png"),
+    ],
+)
 def test_bad_input_in_process(dataset: Path, tmp_path: Path, capsys, argv, words) -> None:
     out = tmp_path / "x.png"
     if argv == ["--out-is-dir"]:
@@ -149,7 +162,9 @@ def test_fov_polygon_matches_projection(dataset: Path, static_dataset: Path) -> 
             want = (uv[:, 0] >= 0) & (uv[:, 0] <= W) & (uv[:, 1] >= 0) & (uv[:, 1] <= H)
         want &= (depth >= 0.5) & (depth <= 60.0)
         path = MplPath(poly)
-        near_edge = path.contains_points(pts, radius=0.01) != path.contains_points(pts, radius=-0.01)
+        near_edge = path.contains_points(pts, radius=0.01) != path.contains_points(
+            pts, radius=-0.01
+        )
         inside = path.contains_points(pts)
         assert want.sum() > 500, "too few sample points in view to check anything"
         np.testing.assert_array_equal(inside[~near_edge], want[~near_edge])
