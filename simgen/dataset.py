@@ -270,6 +270,25 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def write_parquet(table: pa.Table, path: Path) -> None:
+    """Write ``table`` with the project's Parquet settings (not atomic: callers rename).
+
+    Dictionary encoding only for string columns (on floats it triples the time and grows the
+    file); statistics only on the join keys, where readers use them to skip row groups.
+    """
+    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
+    keys = [c for c in ("scene_id", "frame", "agent_id") if c in table.column_names]
+    pq.write_table(
+        table,
+        path,
+        compression="zstd",
+        compression_level=1,
+        row_group_size=1 << 20,
+        use_dictionary=strings,
+        write_statistics=keys,
+    )
+
+
 def shard_name(chunk: int) -> str:
     return f"part-{chunk:05d}.parquet"
 
@@ -294,22 +313,7 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
             folder.mkdir(parents=True, exist_ok=True)
             tmps[name] = tmp = folder / f".{shard_name(chunk)}.tmp"
             table = pa.concat_tables(parts[name])
-            pq.write_table(
-                table,
-                tmp,
-                compression="zstd",
-                compression_level=1,
-                row_group_size=1 << 20,
-                # Dictionaries and statistics only where they pay: strings and the join keys.
-                use_dictionary=[
-                    c
-                    for c in ("agent_id", "agent_type", "backend", "map")
-                    if c in table.column_names
-                ],
-                write_statistics=[
-                    c for c in ("scene_id", "frame", "agent_id") if c in table.column_names
-                ],
-            )
+            write_parquet(table, tmp)
             record["files"][name] = {
                 "path": f"{name}/{shard_name(chunk)}",
                 "rows": table.num_rows,

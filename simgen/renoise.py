@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from simgen import __version__, seeds
 from simgen.build import to_latlon
@@ -45,6 +44,7 @@ from simgen.dataset import (
     sha256,
     shard_name,
     write_json_atomic,
+    write_parquet,
 )
 from simgen.errors import SimgenError, cli_errors
 from simgen.noise import NoiseConfig, draw_noise, is_noise_column, parse_noise_spec
@@ -251,19 +251,10 @@ def renoise_shard(
 
 
 def _write(table: pa.Table, final: Path) -> None:
-    """Write ``table`` to ``final`` via a temporary name. Dictionary encoding only for the
-    string columns: on float columns it costs 3x the time and makes files larger."""
+    """Write ``table`` to ``final`` via a temporary name."""
     tmp = final.with_name(f".{final.name}.tmp")
-    strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
     try:
-        pq.write_table(
-            table,
-            tmp,
-            compression="zstd",
-            compression_level=1,
-            row_group_size=1 << 20,
-            use_dictionary=strings,
-        )
+        write_parquet(table, tmp)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
