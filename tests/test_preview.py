@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simgen import preview
+from simgen import preview, preview_draw, preview_map
 from simgen.dataset import Dataset
 from simgen.errors import SimgenError
 from simgen.generate import main as generate_main
@@ -78,7 +78,7 @@ def test_cli_writes_png(dataset: Path, tmp_path: Path) -> None:
     for half in (img[:, :900], img[:, 900:]):
         assert (half.reshape(-1, 3) != half[0, 0]).any(axis=1).mean() > 0.2
     # The driving-lane colour fills part of the bird's-eye view.
-    lane = np.array([int(preview.C_DRIVE[k : k + 2], 16) for k in (1, 3, 5)])
+    lane = np.array([int(preview_draw.C_DRIVE[k : k + 2], 16) for k in (1, 3, 5)])
     assert (np.abs(img[:, :800].astype(int) - lane).sum(axis=2) < 6).mean() > 0.01
     assert sorted(p.name for p in out.parent.iterdir()) == ["scene.png"]  # no temp file left
 
@@ -131,7 +131,7 @@ def test_fov_polygon_matches_in_fov(dataset: Path, static_dataset: Path) -> None
         cam = ds.manifest["config"]["camera"]
         for sc in ds:
             for f in range(0, sc.n_frames, 4):
-                poly = preview.fov_ground(sc.P[f], sc.image_size, cam["near"], cam["far"])
+                poly = preview_draw.fov_ground(sc.P[f], sc.image_size, cam["near"], cam["far"])
                 assert len(poly) >= 3
                 inside = MplPath(poly).contains_points(sc.pos[f, :, :2])
                 want = sc.in_fov[f] & (sc.depth[f] <= cam["far"])
@@ -153,7 +153,7 @@ def test_fov_polygon_matches_projection(dataset: Path, static_dataset: Path) -> 
         sc = Dataset(root)[0]
         W, H = sc.image_size
         P = sc.P[sc.n_frames // 2]
-        poly = preview.fov_ground(P, sc.image_size, 0.5, 60.0)
+        poly = preview_draw.fov_ground(P, sc.image_size, 0.5, 60.0)
         pts = sc.ego_pose[sc.n_frames // 2, :2] + rng.uniform(-80, 80, size=(20000, 2))
         xyz = np.c_[pts, np.zeros(len(pts))]
         uv, depth = project(P[None], xyz[None])
@@ -174,14 +174,14 @@ def test_find_map_dir(tmp_path: Path) -> None:
     maps = tmp_path / "maps"
     (maps / "grid4x100l2-custom").mkdir(parents=True)
     (maps / "grid4x100l2-custom" / "net.net.xml").write_text("<net/>")
-    assert preview.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-custom"
+    assert preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-custom"
     (maps / "grid4x100l2-s0").mkdir()
     (maps / "grid4x100l2-s0" / "net.net.xml").write_text("<net/>")
-    assert preview.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-s0"
+    assert preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-s0"
     with pytest.raises(SimgenError, match="2 folders"):
-        preview.find_map_dir(tmp_path, "grid4x100l2", seed=7)
+        preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=7)
     with pytest.raises(SimgenError, match="no folder"):
-        preview.find_map_dir(tmp_path, "spider5x100l2", seed=0)
+        preview_map.find_map_dir(tmp_path, "spider5x100l2", seed=0)
 
 
 def test_noise_figure_branch(tmp_path: Path, capsys, monkeypatch) -> None:
