@@ -20,7 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from simgen.errors import SimgenError, cli_errors
-from simgen.preview_draw import DPI, FIG_SIZE, agent_status, draw_birdseye, draw_image, legend_handles
+from simgen.preview_draw import (
+    DPI,
+    FIG_SIZE,
+    agent_status,
+    draw_birdseye,
+    draw_image,
+    legend_handles,
+)
 from simgen.preview_map import MapLayers, find_map_dir, load_map
 from simgen.scene import Scene
 
