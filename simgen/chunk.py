@@ -7,6 +7,7 @@ so a dataset is the same whatever the number of workers.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,8 +61,13 @@ def run_chunk(
     map_dir: Path,
     map_info: MapInfo,
     buildings: BuildingIndex | None,
+    on_scene: Callable[[], None] | None = None,
+    work_dir: Path | None = None,
 ) -> list[Scene]:
-    """Simulate chunk ``chunk`` and return its scenes."""
+    """Simulate chunk ``chunk`` and return its scenes; ``on_scene`` is called after each.
+
+    ``work_dir`` holds the simulation's temporary files (see :class:`SumoBackend`).
+    """
     from simgen.backends.sumo import SumoBackend
 
     scene_ids = cfg.chunk_scenes(chunk)
@@ -71,7 +77,13 @@ def run_chunk(
     ego = cfg.camera.mode == "ego"
     views = static_views(net_file, cfg) if not ego else []
     backend = SumoBackend(
-        net_file, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=ego
+        net_file,
+        cfg.traffic,
+        cfg.dt,
+        duration,
+        seeds.sim_seed(cfg.seed, chunk),
+        ego=ego,
+        work_dir=work_dir,
     )
     scenes: list[Scene] = []
     backend.start()
@@ -105,6 +117,8 @@ def run_chunk(
                     seeds.noise_seed(cfg.seed, sid),
                 )
             )
+            if on_scene is not None:
+                on_scene()
     finally:
         backend.close()
     return scenes

@@ -245,8 +245,14 @@ def chunk_stats(scenes) -> dict[str, Any]:
     return {"agents": dict(agents), "rows": rows, "visible": visible}
 
 
-def produce_chunk(cfg_dict: dict[str, Any], chunk: int, out: str) -> dict[str, Any]:
-    """Simulate one chunk and write its shard (runs in a worker process)."""
+def produce_chunk(
+    cfg_dict: dict[str, Any], chunk: int, out: str, progress: Any = None
+) -> dict[str, Any]:
+    """Simulate one chunk and write its shard (runs in a worker process).
+
+    ``progress`` receives the chunk index after each scene: a queue (``put``) from a worker
+    process, or a callable in-process.
+    """
     from simgen.chunk import load_map_info, run_chunk
 
     cfg = GeneratorConfig.from_dict(cfg_dict)
@@ -254,7 +260,13 @@ def produce_chunk(cfg_dict: dict[str, Any], chunk: int, out: str) -> dict[str, A
     if str(map_dir) not in _map_cache:
         _map_cache[str(map_dir)] = load_map_info(map_dir)
     info, buildings = _map_cache[str(map_dir)]
-    scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
+    if progress is None:
+        on_scene = None
+    elif callable(progress):
+        on_scene = lambda: progress(chunk)  # noqa: E731
+    else:
+        on_scene = lambda: progress.put(chunk)  # noqa: E731
+    scenes = run_chunk(cfg, chunk, map_dir, info, buildings, on_scene=on_scene, work_dir=Path(out))
     record = write_shard(Path(out), chunk, scenes)
     record["stats"] = chunk_stats(scenes)
     return record
@@ -301,23 +313,35 @@ def generate(
         file=sys.stderr,
     )
 
+    reported: Counter = Counter()  # scenes counted so far, by chunk
+
+    def tick(chunk: int) -> None:
+        reported[chunk] += 1
+        bar.update(1)
+
     def finish(record: dict[str, Any]) -> None:
         manifest["shards"].append(record)
         manifest["shards"].sort(key=lambda r: r["chunk"])
         write_json_atomic(out / MANIFEST, manifest)
-        bar.update(len(record["scene_ids"]))
+        bar.update(len(record["scene_ids"]) - reported[record["chunk"]])
+        reported[record["chunk"]] = len(record["scene_ids"])
 
     try:
         if workers == 1 or len(todo) <= 1:
             for c in todo:
-                finish(produce_chunk(cfg_dict, c, str(out)))
+                finish(produce_chunk(cfg_dict, c, str(out), progress=tick))
         else:
-            with ProcessPoolExecutor(
-                max_workers=min(workers, len(todo)), mp_context=get_context("spawn")
-            ) as pool:
-                pending = {pool.submit(produce_chunk, cfg_dict, c, str(out)) for c in todo}
+            ctx = get_context("spawn")
+            with (
+                ctx.Manager() as manager,
+                ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool,
+            ):
+                queue = manager.Queue()
+                pending = {pool.submit(produce_chunk, cfg_dict, c, str(out), queue) for c in todo}
                 while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                    while not queue.empty():
+                        tick(queue.get_nowait())
                     for fut in finished:
                         finish(fut.result())
     finally:

@@ -122,6 +122,8 @@ class SumoBackend:
         duration: seconds of traffic to draw (warm-up included).
         seed: SUMO's seed and the trip generator's.
         ego: add an ego vehicle that drives for the whole run.
+        work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
+            on close; the system temp folder if None).
     """
 
     def __init__(
@@ -132,8 +134,10 @@ class SumoBackend:
         duration: float,
         seed: int,
         ego: bool = True,
+        work_dir: Path | None = None,
     ):
         self.net_file = Path(net_file)
+        self.work_dir = work_dir
         self.traffic = traffic
         self.dt = dt
         self.duration = duration
@@ -160,7 +164,7 @@ class SumoBackend:
         sumo_home()
         import libsumo
 
-        self._tmp = tempfile.TemporaryDirectory(prefix="simgen-sumo-")
+        self._tmp = tempfile.TemporaryDirectory(prefix=".tmp-sumo-", dir=self.work_dir)
         trips = Path(self._tmp.name) / "trips.rou.xml"
         write_trips(trips, self.net_file, self.traffic, self.duration, self.rng)
         args = [
