@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,7 +37,8 @@ from simgen.dataset import write_shard
 
 
 def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
-    """Seconds to step the chunk's simulation reading every position with getters."""
+    """Seconds to step the chunk's recorded frames (after the same warm-up, not timed),
+    reading every agent's position with getters."""
     n_scenes = len(cfg.chunk_scenes(chunk))
     duration = cfg.traffic.warmup + n_scenes * cfg.frames * cfg.dt + 10.0
     backend = SumoBackend(
@@ -46,9 +48,9 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
     import libsumo as ls
 
     V, Pn = ls.vehicle, ls.person
-    t0 = time.perf_counter()
     try:
         backend.warm_up(cfg.traffic.warmup)
+        t0 = time.perf_counter()
         for _ in range(n_scenes * cfg.frames):
             ls.simulationStep()
             for v in V.getIDList():
@@ -61,29 +63,57 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
 
 
 def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> float:
+    """Seconds the generator spends on the chunk's scenes (simulate, label, write), its
+    warm-up excluded as in :func:`raw_stepping`."""
     info, buildings = load_map_info(map_dir)
-    t0 = time.perf_counter()
-    scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
-    write_shard(out, chunk, scenes)
-    return time.perf_counter() - t0
+    warm = 0.0
+    original = SumoBackend.warm_up
+
+    def timed_warm_up(self, seconds):
+        nonlocal warm
+        t = time.perf_counter()
+        original(self, seconds)
+        warm += time.perf_counter() - t
+
+    SumoBackend.warm_up = timed_warm_up
+    try:
+        t0 = time.perf_counter()
+        scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
+        write_shard(out, chunk, scenes)
+        return time.perf_counter() - t0 - warm
+    finally:
+        SumoBackend.warm_up = original
 
 
-def ratio_part(n: int, repeats: int) -> None:
-    cfg = GeneratorConfig(n=n).validate()
+def ratio_part(n: int, per_sim: int) -> None:
+    """Pairs of (raw, generator) runs of the same simulation, one pair per chunk, in
+    alternating order; the median of the pairs' ratios damps a busy machine's drift."""
+    cfg = GeneratorConfig(n=n, scenes_per_sim=per_sim).validate()
+    raws, gens = [], []
     with tempfile.TemporaryDirectory() as tmp:
         map_dir = build_map(
             cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
         )
         net = map_dir / "net.net.xml"
-        raw = gen = 0.0
+        generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
         for chunk in range(cfg.n_chunks):
-            # Best of `repeats` for each, interleaved, to damp machine noise.
-            raw += min(raw_stepping(cfg, chunk, net) for _ in range(repeats))
-            gen += min(generator(cfg, chunk, map_dir, Path(tmp) / "ds") for _ in range(repeats))
-    print(f"[ratio] {n} scenes x {cfg.frames} frames, one process, best of {repeats}")
+            if chunk % 2 == 0:
+                raws.append(raw_stepping(cfg, chunk, net))
+                gens.append(generator(cfg, chunk, map_dir, Path(tmp) / "ds"))
+            else:
+                gens.append(generator(cfg, chunk, map_dir, Path(tmp) / "ds"))
+                raws.append(raw_stepping(cfg, chunk, net))
+    ratios = sorted(g / r for g, r in zip(gens, raws, strict=True))
+    median = statistics.median(ratios)
+    raw, gen = sum(raws), sum(gens)
+    print(f"[ratio] {n} scenes x {cfg.frames} frames in {cfg.n_chunks} simulations, one process,")
+    print("        recorded frames only (the warm-up is the same in both and not timed)")
     print(f"  raw libsumo stepping + position getters: {raw:7.2f} s  ({n / raw:6.1f} scenes/s)")
     print(f"  generator (simulate + label + write):    {gen:7.2f} s  ({n / gen:6.1f} scenes/s)")
-    print(f"  ratio generator / raw:                   {gen / raw:7.2f}  (goal <= 1.5)")
+    print(
+        f"  ratio generator / raw: median {median:.2f} over {len(ratios)} pairs "
+        f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}; goal <= 1.5)"
+    )
 
 
 def run_cli(args: list[str]) -> tuple[float, float]:
@@ -133,10 +163,10 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     p.add_argument(
-        "--ratio-n", type=int, default=100, help="scenes for the ratio part (default 100)"
+        "--ratio-n", type=int, default=120, help="scenes for the ratio part (default 120)"
     )
     p.add_argument(
-        "--repeats", type=int, default=2, help="repeats per chunk in the ratio part (default 2)"
+        "--per-sim", type=int, default=20, help="scenes per simulation there (default 20)"
     )
     p.add_argument(
         "--n", type=int, default=1000, help="scenes for the end-to-end part (default 1000)"
@@ -149,7 +179,7 @@ def main() -> None:
     )
     p.add_argument("--skip-full", action="store_true", help="skip the end-to-end part")
     a = p.parse_args()
-    ratio_part(a.ratio_n, a.repeats)
+    ratio_part(a.ratio_n, a.per_sim)
     if not a.skip_full:
         full_part(a.n, a.workers)
     memory_part(a.memory_n)

@@ -112,6 +112,18 @@ def write_trips(
     Path(path).write_text("\n".join(rows) + "\n")
 
 
+def _fast_getters(libsumo):
+    """Position and angle getters for vehicles and persons. The SWIG module's functions are
+    the public ones minus a Python call layer (about 17 % of reading time); fall back to the
+    public API if a libsumo build lacks them."""
+    raw = getattr(libsumo, "_libsumo", None)
+    names = ("vehicle_getPosition", "vehicle_getAngle", "person_getPosition", "person_getAngle")
+    if raw is not None and all(hasattr(raw, n) for n in names):
+        return tuple(getattr(raw, n) for n in names)
+    V, P = libsumo.vehicle, libsumo.person
+    return V.getPosition, V.getAngle, P.getPosition, P.getAngle
+
+
 class SumoBackend:
     """A libsumo simulation of one map, with optional ego vehicle.
 
@@ -203,6 +215,7 @@ class SumoBackend:
             ) from None
         _active = f"seed {self.seed}"
         self.libsumo = libsumo
+        self._getters = _fast_getters(libsumo)
         if self.with_ego:
             self._add_ego()
 
@@ -296,12 +309,11 @@ class SumoBackend:
                 eh = math.radians(90.0 - V.getAngle(EGO))
                 ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
         xy, ang = rec["xy"], rec["angle"]
-        getpos, getang = V.getPosition, V.getAngle
+        getpos, getang, ppos, pang = self._getters
         xy += [getpos(a) for a in vids]
         ang += [getang(a) for a in vids]
-        getpos, getang = Pn.getPosition, Pn.getAngle
-        xy += [getpos(a) for a in pids]
-        ang += [getang(a) for a in pids]
+        xy += [ppos(a) for a in pids]
+        ang += [pang(a) for a in pids]
         rec["ids"] += vids
         rec["ids"] += pids
         rec["count"].append(len(vids) + len(pids))
