@@ -2,10 +2,10 @@
 
 Prints three figures:
 
-1. ratio: the generator's time for a set of chunks (simulate, project, occlusion, noise,
-   write Parquet) divided by raw libsumo stepping of the same simulations (same seeds,
-   same trips, same warm-up and frames, reading every agent's position with getters).
-   Goal: <= 1.5.
+1. ratio: the generator's time for a set of chunks (start SUMO, simulate, project,
+   occlusion, noise, write Parquet) divided by raw libsumo stepping of the same simulations
+   (same seeds, same trips, same start-up and frames, reading every agent's position with
+   getters). Neither side's warm-up is timed. Goal: <= 1.5.
 2. end-to-end: ``python -m simgen.generate --n N --workers W`` wall time and scenes/s.
    Goal: 1000 scenes of 200 frames in under 60 s with 2 workers.
 3. peak memory (max RSS of the generator's processes) for two values of ``--n``:
@@ -15,6 +15,7 @@ Usage::
 
     python bench/bench_generate.py                 # all three, defaults as in the goals
     python bench/bench_generate.py --skip-full     # only the ratio and memory parts
+    python bench/bench_generate.py --parts ratio   # only the ratio
 """
 
 from __future__ import annotations
@@ -37,10 +38,11 @@ from simgen.dataset import write_shard
 
 
 def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
-    """Seconds to step the chunk's recorded frames (after the same warm-up, not timed),
-    reading every agent's position with getters."""
+    """Seconds to start the chunk's simulation and step its recorded frames, reading every
+    agent's position with getters. The warm-up (the same as the generator's) is not timed."""
     n_scenes = len(cfg.chunk_scenes(chunk))
     duration = cfg.traffic.warmup + n_scenes * cfg.frames * cfg.dt + 10.0
+    t0 = time.perf_counter()
     backend = SumoBackend(
         net, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=True
     )
@@ -49,17 +51,18 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
 
     V, Pn = ls.vehicle, ls.person
     try:
+        t_warm = time.perf_counter()
         backend.warm_up(cfg.traffic.warmup)
-        t0 = time.perf_counter()
+        warm = time.perf_counter() - t_warm
         for _ in range(n_scenes * cfg.frames):
             ls.simulationStep()
             for v in V.getIDList():
                 V.getPosition(v)
             for p in Pn.getIDList():
                 Pn.getPosition(p)
-        return time.perf_counter() - t0
     finally:
         backend.close()
+    return time.perf_counter() - t0 - warm
 
 
 def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> float:
@@ -178,11 +181,20 @@ def main() -> None:
         "--memory-n", type=int, nargs="+", default=[100, 400], help="--n values for the memory part"
     )
     p.add_argument("--skip-full", action="store_true", help="skip the end-to-end part")
+    p.add_argument(
+        "--parts",
+        nargs="+",
+        choices=("ratio", "full", "memory"),
+        default=["ratio", "full", "memory"],
+        help="which parts to run (default: all three)",
+    )
     a = p.parse_args()
-    ratio_part(a.ratio_n, a.per_sim)
-    if not a.skip_full:
+    if "ratio" in a.parts:
+        ratio_part(a.ratio_n, a.per_sim)
+    if "full" in a.parts and not a.skip_full:
         full_part(a.n, a.workers)
-    memory_part(a.memory_n)
+    if "memory" in a.parts:
+        memory_part(a.memory_n)
 
 
 if __name__ == "__main__":

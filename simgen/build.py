@@ -51,23 +51,32 @@ def stack_frames(
     heading (T, N), present (T, N), with agents sorted by id.
     """
     T = batch.n_frames
-    seen, local = np.unique(batch.agent, return_inverse=True)
-    infos = [info_of(batch.ids[c]) for c in seen]
-    offset = np.array([a.offset for a in infos])[local]
-    heading = batch.heading
-    xy = batch.xy - offset[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
-    d2 = ((xy - cam_xy[batch.frame]) ** 2).sum(axis=1)
-    near = np.unique(local[d2 <= radius * radius])
-    ids = np.array([infos[c].id for c in near], dtype=object)
+    codes = np.flatnonzero(np.bincount(batch.agent, minlength=len(batch.ids)))
+    offsets = np.zeros(len(batch.ids))
+    offsets[codes] = [info_of(batch.ids[c]).offset for c in codes]
+    # A reported point farther than radius + offset cannot have its footprint centre within
+    # radius: keep only the rows of agents that pass this cheap test at some frame.
+    reach = radius + offsets.max(initial=0.0)
+    d2 = ((batch.xy - cam_xy[batch.frame]) ** 2).sum(axis=1)
+    maybe = np.zeros(len(batch.ids), dtype=bool)
+    maybe[batch.agent[d2 <= reach * reach]] = True
+    rows = np.flatnonzero(maybe[batch.agent])
+    agent, frame, heading = batch.agent[rows], batch.frame[rows], batch.heading[rows]
+    xy = batch.xy[rows] - offsets[agent][:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
+    d2 = ((xy - cam_xy[frame]) ** 2).sum(axis=1)
+    near = np.zeros(len(batch.ids), dtype=bool)
+    near[agent[d2 <= radius * radius]] = True
+    near_codes = np.flatnonzero(near)
+    ids = np.array([batch.ids[c] for c in near_codes], dtype=object)
     order = np.argsort(ids, kind="stable")
-    near, ids = near[order], ids[order]
-    N = len(near)
-    col = np.full(len(seen), -1)
-    col[near] = np.arange(N)
-    cols = col[local]
+    near_codes, ids = near_codes[order], ids[order]
+    N = len(near_codes)
+    col = np.full(len(batch.ids), -1)
+    col[near_codes] = np.arange(N)
+    cols = col[agent]
     keep = cols >= 0
-    frame, cols, xy, heading = batch.frame[keep], cols[keep], xy[keep], heading[keep]
-    info = [infos[c] for c in near]
+    frame, cols, xy, heading = frame[keep], cols[keep], xy[keep], heading[keep]
+    info = [info_of(i) for i in ids]
     pos = np.full((T, N, 3), np.nan)
     pos[frame, cols, :2] = xy
     pos[frame, cols, 2] = 0.0
@@ -90,8 +99,13 @@ def build_scene(
     map_info: MapInfo,
     buildings: BuildingIndex | None,
     noise_seed: int,
+    noise_desc: dict | None = None,
 ) -> Scene:
-    """Assemble one scene from a batch of ``T`` frames and the camera poses (T, 6)."""
+    """Assemble one scene from a batch of ``T`` frames and the camera poses (T, 6).
+
+    ``noise_desc`` is ``cfg.noise.resolved()`` when the caller has it already (it is the
+    same for every scene of a run; the scene's ``noise`` shares its nested dicts).
+    """
     c = cfg.camera
     intr = cam.get_intrinsics(c.intrinsics)
     K = intr.K
@@ -101,9 +115,10 @@ def build_scene(
     T, N = present.shape
     extrinsic = cam.extrinsics(cam_pose)
     P = cam.projection_matrices(K, extrinsic)
-    safe_pos = np.where(present[..., None], pos, 0.0)
-    safe_heading = np.where(present, heading, 0.0)
-    center2d, box2d, depth = cam.project_boxes(P, safe_pos, safe_heading, size)
+    t, i = np.nonzero(present)
+    rows = cam.project_box_rows(P[t], pos[t, i], heading[t, i], size[i])
+    center2d, box2d, depth = (np.full((T, N) + r.shape[1:], np.nan) for r in rows)
+    center2d[t, i], box2d[t, i], depth[t, i] = rows
     in_front = present & (depth > c.near)
     in_fov = in_front & cam.in_image(center2d, intr.width, intr.height)
     W, H = intr.width, intr.height
@@ -135,9 +150,8 @@ def build_scene(
     )
     gps, gps_valid = drawn.gps, drawn.gps_valid
     latlon = to_latlon(gps, map_info.proj)
-    for arr in (center2d, box2d, depth):
-        arr[~present] = np.nan
-    noise = {"seed": int(noise_seed), **cfg.noise.resolved()}
+    desc = cfg.noise.resolved() if noise_desc is None else noise_desc
+    noise = {"seed": int(noise_seed), **desc}
     return Scene(
         scene_id=int(scene_id),
         seed=int(seed),

@@ -97,12 +97,20 @@ def projection_matrices(K: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
     return np.einsum("ij,tjk->tik", K, extrinsic)
 
 
+def _homogeneous(P: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``P @ [x, y, z, 1]`` per row: P (M, 3, 4), pts (M, k, 3) -> u*w, v*w, w, each (M, k)."""
+    x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+    return tuple(
+        P[:, i, 0, None] * x + P[:, i, 1, None] * y + P[:, i, 2, None] * z + P[:, i, 3, None]
+        for i in range(3)
+    )
+
+
 def _project_raw(P: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(T, 3, 4) and (T, M, 3) -> u (T, M), v (T, M), depth (T, M); u, v garbage where depth <= 0."""
-    hom = flat @ P[:, :, :3].transpose(0, 2, 1) + P[:, None, :, 3]
-    depth = hom[..., 2]
+    uw, vw, depth = _homogeneous(P, flat)
     safe = np.where(depth > 0, depth, 1.0)
-    return hom[..., 0] / safe, hom[..., 1] / safe, depth
+    return uw / safe, vw / safe, depth
 
 
 def project(P: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +157,35 @@ def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.nd
     return np.concatenate([ground, roof], axis=-2)
 
 
+def project_box_rows(
+    P: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project one agent state per row, each with its own matrix.
+
+    Args:
+        P: (M, 3, 4); pos: (M, 3); heading: (M,); size: (M, 3).
+
+    Returns:
+        ``center2d`` (M, 2) (NaN where the depth is not positive), ``box2d`` (M, 4) as
+        x1, y1, x2, y2 (NaN unless all 8 corners are in front of the camera) and ``depth``
+        (M,) of the reference point.
+    """
+    uw, vw, depth = (a[:, 0] for a in _homogeneous(P, pos[:, None, :]))
+    ahead = depth > 0
+    safe = np.where(ahead, depth, 1.0)
+    center2d = np.stack([uw / safe, vw / safe], axis=-1)
+    center2d[~ahead] = np.nan
+    # The reference point is the mean of the 4 ground corners, so where its depth is not
+    # positive some corner is behind the camera too and the box is NaN: skip those rows.
+    box = np.full((len(pos), 4), np.nan)
+    k = np.flatnonzero(ahead)
+    u, v, w = _project_raw(P[k], box_corners(pos[k], heading[k], size[k]))
+    rows = np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=-1)
+    rows[w.min(axis=1) <= 0] = np.nan
+    box[k] = rows
+    return center2d, box, depth
+
+
 def project_boxes(
     P: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -162,13 +199,11 @@ def project_boxes(
         corners are in front of the camera) and ``depth`` (T, N) of the reference point.
     """
     T, N = heading.shape
-    size = np.broadcast_to(size, pos.shape)
-    center2d, depth = project(P, pos)
-    corners = box_corners(pos, heading, size)  # (T, N, 8, 3)
-    u, v, cdepth = (a.reshape(T, N, 8) for a in _project_raw(P, corners.reshape(T, -1, 3)))
-    box = np.stack([u.min(axis=2), v.min(axis=2), u.max(axis=2), v.max(axis=2)], axis=-1)
-    box[cdepth.min(axis=2) <= 0] = np.nan
-    return center2d, box, depth
+    size = np.broadcast_to(size, pos.shape).reshape(T * N, 3)
+    center2d, box, depth = project_box_rows(
+        np.repeat(P, N, axis=0), pos.reshape(T * N, 3), heading.reshape(T * N), size
+    )
+    return center2d.reshape(T, N, 2), box.reshape(T, N, 4), depth.reshape(T, N)
 
 
 def in_image(uv: np.ndarray, width: int, height: int) -> np.ndarray:

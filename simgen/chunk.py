@@ -86,16 +86,13 @@ def run_chunk(
         work_dir=work_dir,
     )
     scenes: list[Scene] = []
+    noise_desc = cfg.noise.resolved()
     backend.start()
     try:
         backend.warm_up(cfg.traffic.warmup)
         for sid in scene_ids:
             sseed = seeds.scene_seed(cfg.seed, sid)
-            backend.begin_record()
-            for _ in range(T):
-                backend.step()
-                backend.read_state()
-            batch = backend.end_record()
+            batch = backend.record(T)
             ego_states = fill_gaps(batch.ego)
             if ego:
                 pose = cam.mounted_pose(
@@ -115,6 +112,7 @@ def run_chunk(
                     map_info,
                     buildings,
                     seeds.noise_seed(cfg.seed, sid),
+                    noise_desc,
                 )
             )
             if on_scene is not None:

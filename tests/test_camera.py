@@ -114,6 +114,23 @@ def test_box_of_a_car_ahead_by_hand():
     assert center[0, 0, 0] == pytest.approx(ZED.cx)
 
 
+def test_box_is_nan_unless_every_corner_is_in_front():
+    # Camera at the origin looking east. A 4 m car centred 1 m ahead straddles the camera
+    # plane (corners at x = -1 and 3); one centred 5 m behind is wholly behind; one 12 m
+    # ahead is whole. Rows are one frame apart so each has its own matrix.
+    P = np.repeat(cam.projection_matrices(ZED.K, cam.extrinsics(one_pose())), 3, axis=0)
+    pos = np.array([[1.0, 0.0, 0.0], [-5.0, 0.0, 0.0], [12.0, 0.0, 0.0]])
+    center, box, depth = cam.project_box_rows(P, pos, np.zeros(3), np.array([[4.0, 2.0, 1.5]] * 3))
+    np.testing.assert_allclose(depth, [1.0, -5.0, 12.0])
+    assert np.isfinite(center[0]).all() and np.isnan(box[0]).all()
+    assert np.isnan(center[1]).all() and np.isnan(box[1]).all()
+    assert box[2, 0] == pytest.approx(ZED.cx - 528.4 * 1.0 / 10.0)
+    # The grid form gives the same numbers.
+    c2, b2, d2 = cam.project_boxes(P, pos[:, None], np.zeros((3, 1)), np.array([[4.0, 2.0, 1.5]]))
+    np.testing.assert_array_equal(np.isnan(b2[:, 0]), np.isnan(box))
+    np.testing.assert_allclose(b2[2, 0], box[2])
+
+
 def test_mounted_pose_offsets_along_heading():
     mount = cam.Mount(height=1.5, forward=2.0, lateral=0.5, yaw=0.1, pitch=0.05)
     pose = cam.mounted_pose(np.array([[10.0, 20.0]]), np.array([np.pi / 2]), np.array([0.0]), mount)

@@ -60,11 +60,7 @@ def test_recording_reports_centres_types_and_the_ego(grid):
     backend.start()
     try:
         backend.warm_up(60.0)
-        backend.begin_record()
-        for _ in range(10):
-            backend.step()
-            backend.read_state()
-        batch = backend.end_record()
+        batch = backend.record(10)
     finally:
         backend.close()
     assert batch.n_frames == 10

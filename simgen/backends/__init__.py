@@ -1,7 +1,7 @@
 """Simulator backends, imported lazily so that one backend never loads another's library.
 
 Each backend is a :class:`~simgen.backends.base.Backend`: ``start``, ``step``,
-``read_state``, ``close``.
+``record``, ``agent_info``, ``close``.
 """
 
 from __future__ import annotations

@@ -63,12 +63,8 @@ class Backend(Protocol):
 
     def step(self) -> None: ...
 
-    def read_state(self) -> None:
-        """Record the current step into the recording opened by :meth:`begin_record`."""
-
-    def begin_record(self) -> None: ...
-
-    def end_record(self) -> FrameBatch: ...
+    def record(self, n_frames: int) -> FrameBatch:
+        """Step ``n_frames`` times and return every agent's state after each step."""
 
     def agent_info(self, agent_id: str) -> AgentInfo: ...
 

@@ -32,6 +32,7 @@ VTYPES = {
 }
 PED = ("pedestrian", 0.3, 0.5, 1.72)  # type, length, width, height (m)
 EGO_OFFSET = 2.3  # m, half the ego's length: front bumper -> footprint centre
+_NO_EGO = (math.nan,) * 4
 
 _active: str | None = None  # the label of the simulation running in this process
 
@@ -53,7 +54,20 @@ def _vtypes_xml() -> str:
 
 
 def _class_edges(net_file: Path) -> dict[str, list[str]]:
-    """Normal edges usable by each class, sorted by id (for reproducible draws)."""
+    """Normal edges usable by each class, sorted by id (for reproducible draws); parsed
+    once per network file and process."""
+    path = Path(net_file).resolve()
+    key = (str(path), path.stat().st_mtime_ns if path.exists() else 0)
+    if key not in _EDGE_CACHE:
+        _EDGE_CACHE.clear()
+        _EDGE_CACHE[key] = _parse_class_edges(path)
+    return {cls: list(edges) for cls, edges in _EDGE_CACHE[key].items()}
+
+
+_EDGE_CACHE: dict[tuple[str, int], dict[str, list[str]]] = {}
+
+
+def _parse_class_edges(net_file: Path) -> dict[str, list[str]]:
     net = _read_net(str(net_file))
     out: dict[str, list[str]] = {
         c: [] for c in ("passenger", "truck", "bus", "bicycle", "pedestrian")
@@ -112,16 +126,39 @@ def write_trips(
     Path(path).write_text("\n".join(rows) + "\n")
 
 
-def _fast_getters(libsumo):
-    """Position and angle getters for vehicles and persons. The SWIG module's functions are
-    the public ones minus a Python call layer (about 17 % of reading time); fall back to the
-    public API if a libsumo build lacks them."""
+def _fast_getters(libsumo) -> tuple:
+    """The functions the recording loop calls: ID lists, position and angle getters for
+    vehicles and persons, the clock, the ego's route index and the step.
+
+    The SWIG module's functions are the public ones minus a Python call layer (about 17 % of
+    reading time); fall back to the public API if a libsumo build lacks them.
+    """
     raw = getattr(libsumo, "_libsumo", None)
-    names = ("vehicle_getPosition", "vehicle_getAngle", "person_getPosition", "person_getAngle")
+    names = (
+        "vehicle_getIDList",
+        "person_getIDList",
+        "vehicle_getPosition",
+        "vehicle_getAngle",
+        "person_getPosition",
+        "person_getAngle",
+        "simulation_getTime",
+        "vehicle_getRouteIndex",
+        "simulation_step",
+    )
     if raw is not None and all(hasattr(raw, n) for n in names):
         return tuple(getattr(raw, n) for n in names)
     V, P = libsumo.vehicle, libsumo.person
-    return V.getPosition, V.getAngle, P.getPosition, P.getAngle
+    return (
+        V.getIDList,
+        P.getIDList,
+        V.getPosition,
+        V.getAngle,
+        P.getPosition,
+        P.getAngle,
+        libsumo.simulation.getTime,
+        V.getRouteIndex,
+        libsumo.simulationStep,
+    )
 
 
 class SumoBackend:
@@ -157,9 +194,9 @@ class SumoBackend:
         self.with_ego = ego
         self.rng = np.random.default_rng([self.seed, 0x5E0])
         self._tmp: tempfile.TemporaryDirectory | None = None
-        self._rec: dict[str, list] | None = None
         self._codes: dict[str, int] = {}
         self._id_list: list[str] = []
+        self._infos: dict[str, AgentInfo] = {}
         self._ego_edges: list[str] = _class_edges(self.net_file)["passenger"]
         self._ego_route_len = 0
         self._ego_count = 0
@@ -275,76 +312,87 @@ class SumoBackend:
         self.libsumo.simulationStep()
 
     def warm_up(self, seconds: float) -> None:
+        """Step ``seconds`` of simulated time without recording (the ego keeps driving)."""
+        vlist, step = self._getters[0], self._getters[-1]
         for _ in range(int(round(seconds / self.dt))):
-            self.libsumo.simulationStep()
+            step()
             if self.with_ego:
-                self._keep_ego_driving(self.libsumo.vehicle.getIDList())
+                self._keep_ego_driving(vlist())
 
     def agent_info(self, agent_id: str) -> AgentInfo:
         """Type and size of an agent, from the vType its id was given in the trip file."""
-        kind = agent_id.rstrip("0123456789")
-        if kind == "ped":
-            typ, length, width, height = PED
-        else:
-            typ, _, length, width, height, _ = VTYPES.get(kind, VTYPES["car"])
-        return AgentInfo(agent_id, typ, length, width, height, offset=length / 2)
+        info = self._infos.get(agent_id)
+        if info is None:
+            kind = agent_id.rstrip("0123456789")
+            if kind == "ped":
+                typ, length, width, height = PED
+            else:
+                typ, _, length, width, height, _ = VTYPES.get(kind, VTYPES["car"])
+            info = AgentInfo(agent_id, typ, length, width, height, offset=length / 2)
+            self._infos[agent_id] = info
+        return info
 
-    def begin_record(self) -> None:
-        self._rec = {"time": [], "count": [], "ids": [], "xy": [], "angle": [], "ego": []}
-
-    def read_state(self) -> None:
-        """Append the current step to the recording (positions and angles of every agent)."""
-        ls = self.libsumo
-        V, Pn = ls.vehicle, ls.person
-        rec = self._rec
-        vids = V.getIDList()
-        pids = Pn.getIDList()
-        ego = None
-        if self.with_ego:
-            self._keep_ego_driving(vids)
-            if EGO in vids:
-                k = vids.index(EGO)
-                vids = vids[:k] + vids[k + 1 :]
-                ex, ey = V.getPosition(EGO)
-                eh = math.radians(90.0 - V.getAngle(EGO))
-                ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
-        xy, ang = rec["xy"], rec["angle"]
-        getpos, getang, ppos, pang = self._getters
-        xy += [getpos(a) for a in vids]
-        ang += [getang(a) for a in vids]
-        xy += [ppos(a) for a in pids]
-        ang += [pang(a) for a in pids]
-        rec["ids"] += vids
-        rec["ids"] += pids
-        rec["count"].append(len(vids) + len(pids))
-        rec["time"].append(ls.simulation.getTime())
-        rec["ego"].append(ego or (math.nan,) * 4)
-
-    def end_record(self) -> FrameBatch:
-        rec = self._rec
-        self._rec = None
-        T = len(rec["time"])
-        ids = rec["ids"]
-        M = len(ids)
+    def _codes_of(self, ids: tuple[str, ...]) -> np.ndarray:
+        """Integer codes (into ``FrameBatch.ids``) of a frame's agent ids."""
         lookup = self._codes
-        try:
-            codes = np.fromiter(map(lookup.__getitem__, ids), np.int64, M)
-        except KeyError:
-            for a in ids:
-                if a not in lookup:
-                    lookup[a] = len(self._id_list)
-                    self._id_list.append(a)
-            codes = np.fromiter(map(lookup.__getitem__, ids), np.int64, M)
+        for a in ids:
+            if a not in lookup:
+                lookup[a] = len(self._id_list)
+                self._id_list.append(a)
+        return np.fromiter(map(lookup.__getitem__, ids), np.int64, len(ids))
+
+    def record(self, n_frames: int) -> FrameBatch:
+        """Step ``n_frames`` times, reading every agent's position and angle after each step.
+
+        This loop is the generator's hot path (one getter call per agent and frame for the
+        position, one for the angle), so lookups are hoisted out of it.
+        """
+        vlist, plist, vpos, vang, ppos, pang, now, route_index, step = self._getters
+        xy: list[tuple[float, float]] = []
+        ang: list[float] = []
+        xy_ext, ang_ext = xy.extend, ang.extend
+        codes: list[np.ndarray] = []
+        times: list[float] = []
+        egos: list[tuple[float, ...]] = []
+        # SUMO's ID lists rarely change between steps: reuse the previous frame's codes.
+        last_ids: tuple[str, ...] = ()
+        last_codes = np.zeros(0, dtype=np.int64)
+        with_ego = self.with_ego
+        for _ in range(n_frames):
+            step()
+            vids = vlist()
+            pids = plist()
+            ego = _NO_EGO
+            if with_ego:
+                if EGO in vids:
+                    if route_index(EGO) >= self._ego_route_len - 2:
+                        self._new_ego_target()
+                    k = vids.index(EGO)
+                    vids = vids[:k] + vids[k + 1 :]
+                    ex, ey = vpos(EGO)
+                    eh = math.radians(90.0 - vang(EGO))
+                    ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
+                else:
+                    self._keep_ego_driving(vids)
+            xy_ext(map(vpos, vids))
+            xy_ext(map(ppos, pids))
+            ang_ext(map(vang, vids))
+            ang_ext(map(pang, pids))
+            ids = vids + pids
+            if ids != last_ids:
+                last_ids, last_codes = ids, self._codes_of(ids)
+            codes.append(last_codes)
+            times.append(now())
+            egos.append(ego)
+        M = len(ang)
         return FrameBatch(
-            time=np.asarray(rec["time"], dtype=np.float64),
-            frame=np.repeat(np.arange(T), rec["count"]),
-            agent=codes,
+            time=np.asarray(times, dtype=np.float64),
+            frame=np.repeat(np.arange(n_frames), [len(c) for c in codes]),
+            agent=np.concatenate(codes) if codes else np.zeros(0, dtype=np.int64),
             ids=self._id_list,
-            xy=np.fromiter(itertools.chain.from_iterable(rec["xy"]), np.float64, 2 * M).reshape(
-                M, 2
-            ),
-            heading=np.radians(90.0 - np.asarray(rec["angle"], dtype=np.float64)),
-            ego=np.asarray(rec["ego"], dtype=np.float64).reshape(T, 4),
+            xy=np.fromiter(itertools.chain.from_iterable(xy), np.float64, 2 * M).reshape(M, 2),
+            heading=np.radians(90.0 - np.asarray(ang, dtype=np.float64)),
+            ego=np.asarray(egos, dtype=np.float64).reshape(n_frames, 4),
         )
 
     def lonlat(self, x: float, y: float) -> tuple[float, float]:
