@@ -88,33 +88,44 @@ def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> flo
         SumoBackend.warm_up = original
 
 
-def ratio_part(n: int, per_sim: int) -> None:
-    """Pairs of (raw, generator) runs of the same simulation, one pair per chunk, in
-    alternating order; the median of the pairs' ratios damps a busy machine's drift."""
+def ratio_part(n: int, per_sim: int, repeats: int) -> None:
+    """Raw and generator runs of the same simulations, alternating, ``repeats`` times each.
+
+    Timing noise on a shared machine only ever adds time, so each side's figure for a
+    simulation is its fastest run (as ``timeit`` does); the printed ratio is the median over
+    the simulations of fastest generator / fastest raw.
+    """
     cfg = GeneratorConfig(n=n, scenes_per_sim=per_sim).validate()
-    raws, gens = [], []
+    raws: list[list[float]] = [[] for _ in range(cfg.n_chunks)]
+    gens: list[list[float]] = [[] for _ in range(cfg.n_chunks)]
     with tempfile.TemporaryDirectory() as tmp:
         map_dir = build_map(
             cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
         )
         net = map_dir / "net.net.xml"
         generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
-        for chunk in range(cfg.n_chunks):
-            if chunk % 2 == 0:
-                raws.append(raw_stepping(cfg, chunk, net))
-                gens.append(generator(cfg, chunk, map_dir, Path(tmp) / "ds"))
-            else:
-                gens.append(generator(cfg, chunk, map_dir, Path(tmp) / "ds"))
-                raws.append(raw_stepping(cfg, chunk, net))
-    ratios = sorted(g / r for g, r in zip(gens, raws, strict=True))
+        for rep in range(repeats):
+            for chunk in range(cfg.n_chunks):
+                if (chunk + rep) % 2 == 0:
+                    raws[chunk].append(raw_stepping(cfg, chunk, net))
+                    gens[chunk].append(generator(cfg, chunk, map_dir, Path(tmp) / f"ds{rep}"))
+                else:
+                    gens[chunk].append(generator(cfg, chunk, map_dir, Path(tmp) / f"ds{rep}"))
+                    raws[chunk].append(raw_stepping(cfg, chunk, net))
+    raw_best = [min(r) for r in raws]
+    gen_best = [min(g) for g in gens]
+    ratios = sorted(g / r for g, r in zip(gen_best, raw_best, strict=True))
     median = statistics.median(ratios)
-    raw, gen = sum(raws), sum(gens)
-    print(f"[ratio] {n} scenes x {cfg.frames} frames in {cfg.n_chunks} simulations, one process,")
-    print("        recorded frames only (the warm-up is the same in both and not timed)")
+    raw, gen = sum(raw_best), sum(gen_best)
+    print(
+        f"[ratio] {n} scenes x {cfg.frames} frames in {cfg.n_chunks} simulations, one process, "
+        f"fastest of {repeats} runs each"
+    )
+    print("        (start-up and recorded frames; the warm-up is the same in both and not timed)")
     print(f"  raw libsumo stepping + position getters: {raw:7.2f} s  ({n / raw:6.1f} scenes/s)")
     print(f"  generator (simulate + label + write):    {gen:7.2f} s  ({n / gen:6.1f} scenes/s)")
     print(
-        f"  ratio generator / raw: median {median:.2f} over {len(ratios)} pairs "
+        f"  ratio generator / raw: median {median:.2f} over {len(ratios)} simulations "
         f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}; goal <= 1.5)"
     )
 
@@ -165,8 +176,9 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    p.add_argument("--ratio-n", type=int, default=80, help="scenes for the ratio part (default 80)")
     p.add_argument(
-        "--ratio-n", type=int, default=120, help="scenes for the ratio part (default 120)"
+        "--repeats", type=int, default=3, help="runs of each side per simulation (default 3)"
     )
     p.add_argument(
         "--per-sim", type=int, default=20, help="scenes per simulation there (default 20)"
@@ -190,7 +202,7 @@ def main() -> None:
     )
     a = p.parse_args()
     if "ratio" in a.parts:
-        ratio_part(a.ratio_n, a.per_sim)
+        ratio_part(a.ratio_n, a.per_sim, a.repeats)
     if "full" in a.parts and not a.skip_full:
         full_part(a.n, a.workers)
     if "memory" in a.parts:

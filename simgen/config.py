@@ -35,8 +35,8 @@ class MapConfig:
 class TrafficConfig:
     """Vehicles and pedestrians inserted as Poisson processes."""
 
-    vehicle_rate: float = 0.4  # vehicles inserted per second over the whole network
-    pedestrian_rate: float = 0.3  # persons inserted per second
+    vehicle_rate: float = 0.3  # vehicles inserted per second over the whole network
+    pedestrian_rate: float = 0.2  # persons inserted per second
     truck_share: float = 0.05  # fraction of vehicles that are trucks
     bus_share: float = 0.03
     bicycle_share: float = 0.05

@@ -156,6 +156,11 @@ def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) 
     """Check --out and return the manifest to continue from (a fresh one if new)."""
     if out.exists() and not out.is_dir():
         raise SimgenError(f"--out {out} is a file, not a folder; choose a folder path")
+    if "," in str(out.absolute()):
+        raise SimgenError(
+            f"--out {out} has a comma in its path, which SUMO reads as a list of files; "
+            "choose a folder path without commas"
+        )
     existing = out / MANIFEST
     if out.is_dir() and any(out.iterdir()):
         if not existing.is_file():

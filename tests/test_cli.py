@@ -287,6 +287,13 @@ def test_out_is_a_file(capsys, tmp_path):
     assert f.read_text() == "x"
 
 
+def test_out_with_a_comma_is_refused_before_sumo_sees_it(capsys, tmp_path):
+    out = tmp_path / "a,b"
+    line = fails(capsys, ["--n", "1", "--out", out])
+    assert "has a comma in its path" in line and "without commas" in line
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("where", ["under_a_file", "proc"])
 def test_out_not_writable(capsys, tmp_path, where):
     # Tests run as root, which chmod does not stop: use paths that fail for root too.

@@ -144,13 +144,18 @@ def test_new_seed_changes_only_the_noise_columns(source, tmp_path):
         for f in rec["files"].values():
             assert sha256(out / f["path"]) == f["sha256"]
     src = Dataset(source)
+    with_agents = 0
     for k in range(len(ds)):
         a, b = src[k], ds[k]
         np.testing.assert_array_equal(a.pos, b.pos)
         np.testing.assert_array_equal(a.present, b.present)
+        if not a.present.any():
+            continue  # a scene may hold no agent at all: nothing to compare
+        with_agents += 1
         assert not np.allclose(a.gps[a.present], b.gps[b.present])
         fix = b.extras["gps_fix"] | (b.agent_type != "pedestrian")[None] & b.present
         assert np.isfinite(b.gps[b.present]).all() and fix.any()
+    assert with_agents >= 2
     assert (out / "maps").is_dir() and list((out / "maps").glob("*/map.json"))
 
 

@@ -18,7 +18,8 @@ def make_cfg(**camera) -> GeneratorConfig:
         n=2,
         frames=50,
         scenes_per_sim=2,
-        traffic=TrafficConfig(warmup=150.0),
+        # Busier than the default so that every check sees many agents of each kind.
+        traffic=TrafficConfig(vehicle_rate=0.4, pedestrian_rate=0.4, warmup=150.0),
         camera=CameraConfig(**camera),
     ).validate()
 
