@@ -5,7 +5,9 @@ Prints three figures:
 1. ratio: the generator's time for a set of chunks (start SUMO, simulate, project,
    occlusion, noise, write Parquet) divided by raw libsumo stepping of the same simulations
    (same seeds, same trips, same start-up and frames, reading every agent's position with
-   getters). Neither side's warm-up is timed. Goal: <= 1.5.
+   getters). Neither side's warm-up is timed. Each side's figure for a simulation is its
+   fastest of ``--repeats`` alternating runs (noise on a shared machine only adds time);
+   the ratio printed is the median over the simulations. Goal: <= 1.5.
 2. end-to-end: ``python -m simgen.generate --n N --workers W`` wall time and scenes/s.
    Goal: 1000 scenes of 200 frames in under 60 s with 2 workers.
 3. peak memory (max RSS of the generator's processes) for two values of ``--n``:
