@@ -19,6 +19,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from simgen.errors import SimgenError, cli_errors
 from simgen.preview_draw import (
     DPI,
@@ -102,7 +104,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--scene", type=int, default=0, help="scene index in the dataset, 0-based (default 0)"
     )
     p.add_argument(
-        "--frame", type=int, default=None, help="frame shown, 0-based (default: the middle frame)"
+        "--frame",
+        type=int,
+        default=None,
+        help="frame shown, 0-based (default: the one with the most agents in sight)",
     )
     p.add_argument("--out", type=Path, required=True, help="PNG file to write, about 1800 x 800 px")
     p.add_argument(
@@ -126,8 +131,17 @@ def noise_figure(out: Path, dataset: Path | None) -> None:
     plot_noise_types(out, seed=0, dataset=None if dataset is None else str(dataset))
 
 
+def default_frame(visible: np.ndarray) -> int:
+    """The frame with the most agents in sight (T, N) -> index; the middle one among ties
+    (the middle frame of the scene when nobody is in sight)."""
+    counts = visible.sum(axis=1)
+    best = np.flatnonzero(counts == counts.max())
+    return int(best[np.abs(best - len(counts) // 2).argmin()])
+
+
 def preview(dataset: Path, scene_index: int, out: Path, frame: int | None = None) -> Path:
-    """Draw scene ``scene_index`` of ``dataset`` at ``frame`` (default the middle) into ``out``."""
+    """Draw scene ``scene_index`` of ``dataset`` at ``frame`` (default: :func:`default_frame`)
+    into ``out``."""
     from simgen.dataset import Dataset
 
     if not dataset.is_dir():
@@ -144,7 +158,7 @@ def preview(dataset: Path, scene_index: int, out: Path, frame: int | None = None
     check_out(out)
     scene = ds[scene_index]
     T = scene.n_frames
-    f = T // 2 if frame is None else frame
+    f = default_frame(scene.visible) if frame is None else frame
     if not 0 <= f < T:
         raise SimgenError(
             f"--frame {f} is out of range: scene {scene.scene_id} has {T} frames, pass 0 to {T - 1}"

@@ -197,3 +197,11 @@ def test_noise_figure_branch(tmp_path: Path, capsys, monkeypatch) -> None:
     assert preview.main(["--noise-figure", "--out", str(out), str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "simgen.noise_figure is missing" in err
+
+
+def test_default_frame_is_the_busiest_nearest_the_middle() -> None:
+    vis = np.zeros((9, 3), dtype=bool)
+    assert preview.default_frame(vis) == 4  # nobody in sight: the middle frame
+    vis[1, :2] = vis[6, :2] = vis[8, :2] = True
+    vis[2, 0] = True
+    assert preview.default_frame(vis) == 6  # two in sight at 1, 6, 8: 6 is nearest frame 4
