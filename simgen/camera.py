@@ -97,18 +97,14 @@ def projection_matrices(K: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:
     return np.einsum("ij,tjk->tik", K, extrinsic)
 
 
-def _homogeneous(P: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``P @ [x, y, z, 1]`` per row: P (M, 3, 4), pts (M, k, 3) -> u*w, v*w, w, each (M, k)."""
+def _project_raw(P: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``P @ [x, y, z, 1]`` per leading index: P (M, 3, 4), pts (M, k, 3) -> u (M, k),
+    v (M, k), depth (M, k); u, v garbage where depth <= 0."""
     x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
-    return tuple(
+    uw, vw, depth = (
         P[:, i, 0, None] * x + P[:, i, 1, None] * y + P[:, i, 2, None] * z + P[:, i, 3, None]
         for i in range(3)
     )
-
-
-def _project_raw(P: np.ndarray, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(T, 3, 4) and (T, M, 3) -> u (T, M), v (T, M), depth (T, M); u, v garbage where depth <= 0."""
-    uw, vw, depth = _homogeneous(P, flat)
     safe = np.where(depth > 0, depth, 1.0)
     return uw / safe, vw / safe, depth
 
@@ -170,10 +166,9 @@ def project_box_rows(
         x1, y1, x2, y2 (NaN unless all 8 corners are in front of the camera) and ``depth``
         (M,) of the reference point.
     """
-    uw, vw, depth = (a[:, 0] for a in _homogeneous(P, pos[:, None, :]))
+    u, v, depth = (a[:, 0] for a in _project_raw(P, pos[:, None, :]))
     ahead = depth > 0
-    safe = np.where(ahead, depth, 1.0)
-    center2d = np.stack([uw / safe, vw / safe], axis=-1)
+    center2d = np.stack([u, v], axis=-1)
     center2d[~ahead] = np.nan
     # The reference point is the mean of the 4 ground corners, so where its depth is not
     # positive some corner is behind the camera too and the box is NaN: skip those rows.

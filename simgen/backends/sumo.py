@@ -304,7 +304,8 @@ class SumoBackend:
             if EGO not in ls.simulation.getPendingVehicles():
                 self._add_ego()
             return
-        if ls.vehicle.getRouteIndex(EGO) >= self._ego_route_len - 2:
+        route_index = self._getters[7]
+        if route_index(EGO) >= self._ego_route_len - 2:
             self._new_ego_target()
 
     # -- stepping ----------------------------------------------------------------------
@@ -347,7 +348,7 @@ class SumoBackend:
         This loop is the generator's hot path (one getter call per agent and frame for the
         position, one for the angle), so lookups are hoisted out of it.
         """
-        vlist, plist, vpos, vang, ppos, pang, now, route_index, step = self._getters
+        vlist, plist, vpos, vang, ppos, pang, now, _, step = self._getters
         xy: list[tuple[float, float]] = []
         ang: list[float] = []
         xy_ext, ang_ext = xy.extend, ang.extend
@@ -364,16 +365,13 @@ class SumoBackend:
             pids = plist()
             ego = _NO_EGO
             if with_ego:
+                self._keep_ego_driving(vids)
                 if EGO in vids:
-                    if route_index(EGO) >= self._ego_route_len - 2:
-                        self._new_ego_target()
                     k = vids.index(EGO)
                     vids = vids[:k] + vids[k + 1 :]
                     ex, ey = vpos(EGO)
                     eh = math.radians(90.0 - vang(EGO))
                     ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
-                else:
-                    self._keep_ego_driving(vids)
             xy_ext(map(vpos, vids))
             xy_ext(map(ppos, pids))
             ang_ext(map(vang, vids))
