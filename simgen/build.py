@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 
 from simgen import camera as cam
+from simgen import grid
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.config import GeneratorConfig
 from simgen.noise import draw_noise
@@ -57,15 +58,19 @@ def stack_frames(
     # A reported point farther than radius + offset cannot have its footprint centre within
     # radius: keep only the rows of agents that pass this cheap test at some frame.
     reach = radius + offsets.max(initial=0.0)
-    d2 = ((batch.xy - cam_xy[batch.frame]) ** 2).sum(axis=1)
+    cx, cy = cam_xy[:, 0], cam_xy[:, 1]
+    dx = batch.xy[:, 0] - cx.take(batch.frame)
+    dy = batch.xy[:, 1] - cy.take(batch.frame)
     maybe = np.zeros(len(batch.ids), dtype=bool)
-    maybe[batch.agent[d2 <= reach * reach]] = True
-    rows = np.flatnonzero(maybe[batch.agent])
-    agent, frame, heading = batch.agent[rows], batch.frame[rows], batch.heading[rows]
-    xy = batch.xy[rows] - offsets[agent][:, None] * np.stack([np.cos(heading), np.sin(heading)], 1)
-    d2 = ((xy - cam_xy[frame]) ** 2).sum(axis=1)
+    maybe[batch.agent[dx * dx + dy * dy <= reach * reach]] = True
+    rows = np.flatnonzero(maybe.take(batch.agent))
+    agent, frame, heading = batch.agent.take(rows), batch.frame.take(rows), batch.heading.take(rows)
+    back = offsets.take(agent)
+    x = batch.xy[:, 0].take(rows) - back * np.cos(heading)
+    y = batch.xy[:, 1].take(rows) - back * np.sin(heading)
+    dx, dy = x - cx.take(frame), y - cy.take(frame)
     near = np.zeros(len(batch.ids), dtype=bool)
-    near[agent[d2 <= radius * radius]] = True
+    near[agent[dx * dx + dy * dy <= radius * radius]] = True
     near_codes = np.flatnonzero(near)
     ids = np.array([batch.ids[c] for c in near_codes], dtype=object)
     order = np.argsort(ids, kind="stable")
@@ -73,17 +78,14 @@ def stack_frames(
     N = len(near_codes)
     col = np.full(len(batch.ids), -1)
     col[near_codes] = np.arange(N)
-    cols = col[agent]
+    cols = col.take(agent)
     keep = cols >= 0
-    frame, cols, xy, heading = frame[keep], cols[keep], xy[keep], heading[keep]
+    flat = frame[keep] * N + cols[keep]
     info = [info_of(i) for i in ids]
-    pos = np.full((T, N, 3), np.nan)
-    pos[frame, cols, :2] = xy
-    pos[frame, cols, 2] = 0.0
-    head = np.full((T, N), np.nan)
-    head[frame, cols] = heading
-    present = np.zeros((T, N), dtype=bool)
-    present[frame, cols] = True
+    xyz = np.stack([x[keep], y[keep], np.zeros(len(flat))], axis=1)
+    pos = grid.scatter(flat, (T, N, 3), xyz)
+    head = grid.scatter(flat, (T, N), heading[keep])
+    present = grid.scatter(flat, (T, N), True, fill=False)
     types = np.array([a.type for a in info], dtype=object)
     size = np.array([[a.length, a.width, a.height] for a in info], dtype=np.float64).reshape(N, 3)
     return ids, types, size, pos, head, present
@@ -115,23 +117,27 @@ def build_scene(
     T, N = present.shape
     extrinsic = cam.extrinsics(cam_pose)
     P = cam.projection_matrices(K, extrinsic)
-    t, i = np.nonzero(present)
-    rows = cam.project_box_rows(P[t], pos[t, i], heading[t, i], size[i])
-    center2d, box2d, depth = (np.full((T, N) + r.shape[1:], np.nan) for r in rows)
-    center2d[t, i], box2d[t, i], depth[t, i] = rows
-    in_front = present & (depth > c.near)
-    in_fov = in_front & cam.in_image(center2d, intr.width, intr.height)
     W, H = intr.width, intr.height
+    # Projection and the masks run over the present rows, then go back to (T, N) grids.
+    flat = np.flatnonzero(present)
+    t, i = np.divmod(flat, N)
+    c2, b, d = cam.project_box_rows(
+        P.take(t, axis=0), grid.gather(pos, flat), heading.reshape(-1).take(flat), size.take(i, axis=0)
+    )
+    u, v = c2[:, 0], c2[:, 1]
+    x1, y1, x2, y2 = b.T
     with np.errstate(invalid="ignore"):
-        box_ok = in_front & np.isfinite(box2d).all(axis=2)
-        overlaps = (
-            box_ok
-            & (box2d[..., 2] > 0)
-            & (box2d[..., 0] < W)
-            & (box2d[..., 3] > 0)
-            & (box2d[..., 1] < H)
-        )
-    candidates = in_fov & box_ok & (depth <= c.far)
+        front = d > c.near
+        fov = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        box_ok = front & np.isfinite(x1) & np.isfinite(y1) & np.isfinite(x2) & np.isfinite(y2)
+        overlap = box_ok & (x2 > 0) & (x1 < W) & (y2 > 0) & (y1 < H)
+    center2d = grid.scatter(flat, (T, N, 2), c2)
+    box2d = grid.scatter(flat, (T, N, 4), b)
+    depth = grid.scatter(flat, (T, N), d)
+    in_front = grid.scatter(flat, (T, N), front, fill=False)
+    in_fov = grid.scatter(flat, (T, N), fov, fill=False)
+    overlaps = grid.scatter(flat, (T, N), overlap, fill=False)
+    candidates = grid.scatter(flat, (T, N), fov & box_ok & (d <= c.far), fill=False)
     occ = occlusion(box2d, depth, candidates, overlaps, K, extrinsic, buildings)
     with np.errstate(invalid="ignore"):
         visible = candidates & (occ <= c.max_occlusion)

@@ -153,6 +153,14 @@ def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.nd
     return np.concatenate([ground, roof], axis=-2)
 
 
+# Corner k of a box is ref + a*l/2*f + b*w/2*s + c*h*up with (a, b, c) in this table (the
+# order of box_corners: 4 ground corners, then the 4 roof corners).
+_CORNER_SIGNS = np.array(
+    [[1, a, b, c] for c in (0, 1) for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))],
+    dtype=np.float64,
+)
+
+
 def project_box_rows(
     P: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,18 +174,30 @@ def project_box_rows(
         x1, y1, x2, y2 (NaN unless all 8 corners are in front of the camera) and ``depth``
         (M,) of the reference point.
     """
-    u, v, depth = (a[:, 0] for a in _project_raw(P, pos[:, None, :]))
+    # P is linear in the point, so a corner's homogeneous image is the reference point's
+    # plus signed multiples of the images of the half-length, half-width and height axes.
+    # Arrays are laid out rows-last, (..., M): numpy reduces a short trailing axis row by
+    # row but leading axes element-wise, and contiguous rows are the fastest to combine.
+    M = len(pos)
+    Q = np.ascontiguousarray(P.transpose(2, 1, 0))  # (4, 3, M): column, image coordinate, row
+    x, y, z = pos.T
+    c, s = np.cos(heading), np.sin(heading)
+    axes = np.empty((4, 3, M))
+    axes[0] = Q[0] * x + Q[1] * y + Q[2] * z + Q[3]  # the reference point
+    axes[1] = (0.5 * size[:, 0]) * (c * Q[0] + s * Q[1])  # half-length, along the heading
+    axes[2] = (0.5 * size[:, 1]) * (c * Q[1] - s * Q[0])  # half-width, to the left
+    axes[3] = size[:, 2] * Q[2]  # height
+    corners = (_CORNER_SIGNS @ axes.reshape(4, 3 * M)).reshape(8, 3, M)
+    depth = axes[0, 2].copy()
     ahead = depth > 0
-    center2d = np.stack([u, v], axis=-1)
+    center2d = (axes[0, :2] / np.where(ahead, depth, 1.0)).T
     center2d[~ahead] = np.nan
-    # The reference point is the mean of the 4 ground corners, so where its depth is not
-    # positive some corner is behind the camera too and the box is NaN: skip those rows.
-    box = np.full((len(pos), 4), np.nan)
-    k = np.flatnonzero(ahead)
-    u, v, w = _project_raw(P[k], box_corners(pos[k], heading[k], size[k]))
-    rows = np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=-1)
-    rows[w.min(axis=1) <= 0] = np.nan
-    box[k] = rows
+    w = corners[:, 2]
+    front = w.min(axis=0) > 0
+    w = np.where(front, w, 1.0)
+    u, v = corners[:, 0] / w, corners[:, 1] / w
+    box = np.stack([u.min(axis=0), v.min(axis=0), u.max(axis=0), v.max(axis=0)], axis=-1)
+    box[~front] = np.nan
     return center2d, box, depth
 
 

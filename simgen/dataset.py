@@ -27,6 +27,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from simgen import grid
 from simgen.errors import SimgenError
 from simgen.scene import Scene
 
@@ -111,87 +112,131 @@ SCHEMAS: dict[str, pa.Schema] = {
 
 
 # -- scene <-> tables ----------------------------------------------------------------
-def _take_strings(values: np.ndarray, index: np.ndarray) -> pa.Array:
-    """``values[index]`` as an Arrow string array, without a per-row Python round trip."""
-    dictionary = pa.array([str(v) for v in values], type=pa.string())
-    return pa.DictionaryArray.from_arrays(
-        pa.array(index, type=pa.int32()), dictionary
-    ).dictionary_decode()
+class _Strings:
+    """A string column as a dictionary and int32 codes into it (no per-row Python strings)."""
+
+    def __init__(self, values: list[str], codes: np.ndarray):
+        self.values, self.codes = values, codes
+
+    @staticmethod
+    def concat(parts: list[_Strings]) -> pa.Array:
+        offsets = np.cumsum([0] + [len(p.values) for p in parts[:-1]])
+        codes = np.concatenate([p.codes + o for p, o in zip(parts, offsets, strict=True)])
+        values = pa.array([v for p in parts for v in p.values], type=pa.string())
+        indices = pa.array(codes.astype(np.int32), type=pa.int32())
+        return pa.DictionaryArray.from_arrays(indices, values).dictionary_decode()
 
 
-def scene_tables(sc: Scene) -> dict[str, pa.Table]:
-    """The three tables' rows for one scene."""
+def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
+    """The three tables' columns for one scene, as numpy arrays (and lists for ``scenes``).
+
+    ``tracks`` holds the contract's columns, then ``Scene.extras`` in their dict order.
+    """
     T = sc.n_frames
-    scenes = pa.table(
-        {
-            "scene_id": [sc.scene_id],
-            "seed": [sc.seed],
-            "backend": [sc.backend],
-            "map": [sc.map],
-            "fps": [float(sc.fps)],
-            "n_frames": [T],
-            "width": [sc.image_size[0]],
-            "height": [sc.image_size[1]],
-            "K": [sc.K.ravel().tolist()],
-            "lat0": [sc.lat0],
-            "lon0": [sc.lon0],
-            "noise": [sc.noise_json()],
-        },
-        schema=SCHEMAS["scenes"],
-    )
-    ext = sc.extrinsic.reshape(T, 12)
-    P = sc.P.reshape(T, 12)
-    frame_cols: dict[str, Any] = {
+    scenes = {
+        "scene_id": [sc.scene_id],
+        "seed": [sc.seed],
+        "backend": [sc.backend],
+        "map": [sc.map],
+        "fps": [float(sc.fps)],
+        "n_frames": [T],
+        "width": [sc.image_size[0]],
+        "height": [sc.image_size[1]],
+        "K": [sc.K.ravel().tolist()],
+        "lat0": [sc.lat0],
+        "lon0": [sc.lon0],
+        "noise": [sc.noise_json()],
+    }
+    frames: dict[str, Any] = {
         "scene_id": np.full(T, sc.scene_id, dtype=np.int64),
         "frame": np.arange(T, dtype=np.int32),
         "time": sc.time,
     }
     for k, name in enumerate(("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")):
-        frame_cols[name] = sc.ego_pose[:, k]
-    frame_cols["extrinsic"] = pa.FixedSizeListArray.from_arrays(pa.array(ext.ravel()), 12)
-    frame_cols["P"] = pa.FixedSizeListArray.from_arrays(pa.array(P.ravel()), 12)
-    frames = pa.table(frame_cols, schema=SCHEMAS["frames"])
+        frames[name] = sc.ego_pose[:, k]
+    frames["extrinsic"] = sc.extrinsic.reshape(T, 12)
+    frames["P"] = sc.P.reshape(T, 12)
 
-    t, i = np.nonzero(sc.present)
-    cols: dict[str, Any] = {
+    flat = np.flatnonzero(sc.present)
+    t, i = np.divmod(flat, sc.n_agents)
+    size = sc.size.take(i, axis=0)
+    pos, gps, latlon = (grid.gather(a, flat) for a in (sc.pos, sc.gps, sc.latlon))
+    c2, box = grid.gather(sc.center2d, flat), grid.gather(sc.box2d, flat)
+
+    def rows(a: np.ndarray) -> np.ndarray:
+        return a.reshape(-1).take(flat)
+
+    codes = i.astype(np.int32)
+    tracks: dict[str, Any] = {
         "scene_id": np.full(len(t), sc.scene_id, dtype=np.int64),
         "frame": t.astype(np.int32),
-        "agent_id": _take_strings(sc.agent_id, i),
-        "agent_type": _take_strings(sc.agent_type, i),
-        "length": sc.size[i, 0],
-        "width": sc.size[i, 1],
-        "height": sc.size[i, 2],
-        "x": sc.pos[t, i, 0],
-        "y": sc.pos[t, i, 1],
-        "z": sc.pos[t, i, 2],
-        "heading": sc.heading[t, i],
-        "gps_x": sc.gps[t, i, 0],
-        "gps_y": sc.gps[t, i, 1],
-        "gps_valid": sc.gps_valid[t, i],
-        "lat": sc.latlon[t, i, 0],
-        "lon": sc.latlon[t, i, 1],
-        "u": sc.center2d[t, i, 0],
-        "v": sc.center2d[t, i, 1],
-        "x1": sc.box2d[t, i, 0],
-        "y1": sc.box2d[t, i, 1],
-        "x2": sc.box2d[t, i, 2],
-        "y2": sc.box2d[t, i, 3],
-        "depth": sc.depth[t, i],
-        "in_fov": sc.in_fov[t, i],
-        "occlusion": sc.occlusion[t, i].astype(np.float32),
-        "visible": sc.visible[t, i],
-        "in_front": sc.in_front[t, i],
+        "agent_id": _Strings([str(v) for v in sc.agent_id], codes),
+        "agent_type": _Strings([str(v) for v in sc.agent_type], codes),
+        "length": size[:, 0],
+        "width": size[:, 1],
+        "height": size[:, 2],
+        "x": pos[:, 0],
+        "y": pos[:, 1],
+        "z": pos[:, 2],
+        "heading": rows(sc.heading),
+        "gps_x": gps[:, 0],
+        "gps_y": gps[:, 1],
+        "gps_valid": rows(sc.gps_valid),
+        "lat": latlon[:, 0],
+        "lon": latlon[:, 1],
+        "u": c2[:, 0],
+        "v": c2[:, 1],
+        "x1": box[:, 0],
+        "y1": box[:, 1],
+        "x2": box[:, 2],
+        "y2": box[:, 3],
+        "depth": rows(sc.depth),
+        "in_fov": rows(sc.in_fov),
+        "occlusion": rows(sc.occlusion).astype(np.float32),
+        "visible": rows(sc.visible),
+        "in_front": rows(sc.in_front),
     }
-    # Scene.extras, (T, N) arrays (IMU, low-rate GPS variants, ...), follow the contract's
-    # columns in their dict order.
-    schema = SCHEMAS["tracks"]
     for name, arr in sc.extras.items():
-        if name in cols:
+        if name in tracks:
             raise SimgenError(f"scene extra {name!r} clashes with a contract column; rename it")
-        cols[name] = arr[t, i]
-        schema = schema.append(pa.field(name, pa.from_numpy_dtype(arr.dtype)))
-    tracks = pa.table(cols, schema=schema)
+        tracks[name] = rows(arr)
     return {"scenes": scenes, "frames": frames, "tracks": tracks}
+
+
+def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
+    """One Arrow table of table ``name`` from the :func:`scene_columns` of several scenes."""
+    schema = SCHEMAS[name]
+    if not parts:
+        return schema.empty_table()
+    names = list(parts[0])
+    for part in parts[1:]:
+        if list(part) != names:
+            raise SimgenError(
+                f"scenes of one shard have different {name} columns ({names} vs {list(part)})"
+            )
+    for extra in names[len(schema) :]:
+        kind = np.asarray(parts[0][extra]).dtype
+        schema = schema.append(pa.field(extra, pa.from_numpy_dtype(kind)))
+    cols: dict[str, Any] = {}
+    for field in schema:
+        values = [p[field.name] for p in parts]
+        if isinstance(values[0], _Strings):
+            cols[field.name] = _Strings.concat(values)
+        elif isinstance(values[0], list):
+            cols[field.name] = [v for part in values for v in part]
+        elif pa.types.is_fixed_size_list(field.type):
+            flat_values = np.concatenate(values).reshape(-1)
+            cols[field.name] = pa.FixedSizeListArray.from_arrays(
+                pa.array(flat_values), field.type.list_size
+            )
+        else:
+            cols[field.name] = np.concatenate(values)
+    return pa.table(cols, schema=schema)
+
+
+def scene_tables(sc: Scene) -> dict[str, pa.Table]:
+    """The three tables' rows for one scene."""
+    return {name: columns_table(name, [part]) for name, part in scene_columns(sc).items()}
 
 
 def scene_from_rows(scene_row: dict[str, Any], frames: pa.Table, tracks: pa.Table) -> Scene:
@@ -295,10 +340,10 @@ def shard_name(chunk: int) -> str:
 
 def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
     """Write one chunk's three files (temporary name, then rename); return its manifest record."""
-    parts: dict[str, list[pa.Table]] = {name: [] for name in TABLES}
+    parts: dict[str, list[dict[str, Any]]] = {name: [] for name in TABLES}
     for sc in scenes:
-        for name, table in scene_tables(sc).items():
-            parts[name].append(table)
+        for name, columns in scene_columns(sc).items():
+            parts[name].append(columns)
     record: dict[str, Any] = {
         "chunk": chunk,
         "scene_ids": [sc.scene_id for sc in scenes],
@@ -312,7 +357,7 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
             folder = Path(root) / name
             folder.mkdir(parents=True, exist_ok=True)
             tmps[name] = tmp = folder / f".{shard_name(chunk)}.tmp"
-            table = pa.concat_tables(parts[name])
+            table = columns_table(name, parts[name])
             write_parquet(table, tmp)
             record["files"][name] = {
                 "path": f"{name}/{shard_name(chunk)}",

@@ -72,8 +72,12 @@ def resample_fixes(
     tp, tn, tc = time[p], time[n], time[:, None]
     near = np.where(tc - tp <= tn - tc + 1e-9, p, n)  # a tie takes the earlier fix
 
+    col = np.arange(N)
+
     def at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(a, idx[..., None] if a.ndim == 3 else idx, axis=0)
+        # a[idx[t, i], i] as one flat take (several times faster than take_along_axis)
+        flat = (idx * N + col).reshape(-1)
+        return a.reshape(T * N, *a.shape[2:]).take(flat, axis=0).reshape(a.shape)
 
     span = tn - tp
     w = np.where(span > 0, (tc - tp) / np.where(span > 0, span, 1.0), 0.0)
@@ -319,6 +323,14 @@ class NoiseDraw:
     extras: dict[str, np.ndarray]
 
 
+def _columns(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice where it is a contiguous run (agents sorted by id are grouped by
+    type, and slicing copies nothing), else the index array itself."""
+    if len(idx) and idx[-1] - idx[0] + 1 == len(idx):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
+
+
 def type_stream(name: str) -> int:
     """The generator stream of agent type ``name`` (its first 8 bytes as an integer)."""
     return int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
@@ -358,7 +370,7 @@ def draw_noise(
     }
     low = config.has_low_rate
     for name in sorted(set(np.asarray(agent_type).tolist())):
-        idx = np.flatnonzero(agent_type == name)
+        idx = _columns(np.flatnonzero(agent_type == name))
         rng = np.random.default_rng([seed, type_stream(name)])
         ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
         d = config.device_for(name).draw(ctx, rng)

@@ -227,15 +227,18 @@ class Spikes(AdditiveModel):
         if p > 1:
             raise SimgenError(f"noise spike: rate * dt must be <= 1 (one onset a frame), got {p}")
         onset = rng.random((n_frames, n_agents)) < p
-        direction = rng.normal(size=(n_frames, n_agents, dim))
-        direction /= np.linalg.norm(direction, axis=2, keepdims=True) + 1e-300
-        start = np.where(onset[..., None], self.magnitude * direction, 0.0)
+        t, i = np.nonzero(onset)
+        direction = rng.normal(size=(len(t), dim))  # one isotropic direction per onset
+        direction /= np.sqrt((direction * direction).sum(axis=1, keepdims=True)) + 1e-300
+        start = np.zeros((n_frames, n_agents, dim))
+        start[t, i] = self.magnitude * direction
         n = self.frames(dt)
-        total = np.cumsum(start, axis=0)
+        cum = np.cumsum(start, axis=0)
         count = np.cumsum(onset, axis=0)
+        total = cum.copy()
         if n < n_frames:  # each spike ends n frames after it starts
-            total[n:] -= np.cumsum(start, axis=0)[:-n]
-            count[n:] -= np.cumsum(onset, axis=0)[:-n]
+            total[n:] -= cum[:-n]
+            count[n:] -= count[:-n].copy()
         total[count == 0] = 0.0  # exactly zero between spikes
         return total
 
@@ -332,7 +335,6 @@ class Dropout(NoiseModel):
         """Draw the fix mask (n_frames, n_agents) bool: True where the device has a fix."""
         p_gb, p_bg = self.transition(dt)
         u = rng.random((n_frames, n_agents))
-        loss = rng.random((n_frames, n_agents))
         # Frame k maps the previous state to the next: to bad from good iff u < p_gb, stay
         # bad iff u >= p_bg. That map is constant, identity or a swap, so the state is the
         # last constant map's value flipped by the number of swaps since (no frame loop).
@@ -344,8 +346,12 @@ class Dropout(NoiseModel):
         swaps = np.cumsum(to_bad & ~stay_bad, axis=0)
         k = np.arange(n_frames)[:, None]
         last = np.maximum.accumulate(np.where(const, k, 0), axis=0)
-        flips = (swaps - np.take_along_axis(swaps, last, axis=0)) % 2 == 1
-        bad = np.take_along_axis(value, last, axis=0) ^ flips
+        at_last = (last * n_agents + np.arange(n_agents)).reshape(-1)  # flat [last[t, i], i]
+        flips = (swaps - swaps.reshape(-1).take(at_last).reshape(swaps.shape)) % 2 == 1
+        bad = value.reshape(-1).take(at_last).reshape(value.shape) ^ flips
+        if (self.loss_good, self.loss_bad) == (0.0, 1.0):
+            return ~bad  # a fix is lost exactly in the bad state: no loss draw needed
+        loss = rng.random((n_frames, n_agents))
         lost = loss < np.where(bad, self.loss_bad, self.loss_good)
         return ~lost
 

@@ -31,6 +31,8 @@ class BuildingIndex:
 
         self._shapely = shapely
         self.polygons = [shapely.Polygon(b.shape) for b in buildings]
+        self._prepared = np.array(self.polygons, dtype=object)
+        shapely.prepare(self._prepared)
         self.tree = shapely.STRtree(self.polygons) if self.polygons else None
 
     def blocked(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
@@ -39,8 +41,11 @@ class BuildingIndex:
         if self.tree is None or len(start) == 0:
             return out
         lines = self._shapely.linestrings(np.stack([start, end], axis=1))
-        hit, _ = self.tree.query(lines, predicate="intersects")
-        out[hit] = True
+        # Candidate pairs by bounding box, then the exact test against prepared footprints
+        # (GEOS prepares a query geometry anew on every call, a footprint only once).
+        line, poly = self.tree.query(lines)
+        hit = self._shapely.intersects(self._prepared[poly], lines[line])
+        out[line[hit]] = True
         return out
 
 
@@ -60,57 +65,57 @@ def occlusion(
         occluders: (T, N) bool, agents whose boxes can hide others (in front of the camera).
         K: (3, 3); extrinsic: (T, 3, 4) world-to-camera.
     """
+    # Work arrays keep the M candidates on the last axis: numpy combines and reduces
+    # leading axes element-wise, but a short trailing axis row by row.
     T, N = depth.shape
     occ = np.full((T, N), np.nan)
-    if not candidates.any():
+    flat = np.flatnonzero(candidates)
+    M = len(flat)
+    if M == 0:
         return occ
-    gx, gy = np.meshgrid(GRID, GRID, indexing="xy")
-    fx, fy = gx.ravel(), gy.ravel()  # 9 samples, row by row
-    ti, ai = np.nonzero(candidates)
-    b = box2d[ti, ai]
-    su = b[:, 0:1] + fx[None] * (b[:, 2:3] - b[:, 0:1])  # (M, 9)
-    sv = b[:, 1:2] + fy[None] * (b[:, 3:4] - b[:, 1:2])
-    hidden = np.zeros(su.shape, dtype=bool)
+    ti, ai = np.divmod(flat, N)
+    b = box2d.reshape(-1, 4).take(flat, axis=0).T  # (4, M)
+    d = depth.reshape(-1).take(flat)
+    su = b[0] + GRID[:, None] * (b[2] - b[0])  # (3, M) sample columns
+    sv = b[1] + GRID[:, None] * (b[3] - b[1])  # (3, M) sample rows
+    hidden = np.zeros((3, 3, M), dtype=bool)  # sample row, sample column, candidate
 
     # Nearer agents' boxes, padded per frame to the most occluders in any frame.
-    occ_t, occ_a = np.nonzero(occluders)
-    if len(occ_t):
+    occ_flat = np.flatnonzero(occluders)
+    if len(occ_flat):
+        occ_t, occ_a = np.divmod(occ_flat, N)
         counts = np.bincount(occ_t, minlength=T)
         width = counts.max()
         slot = np.arange(len(occ_t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        obox = np.full((T, width, 4), np.nan)
-        odepth = np.full((T, width), np.inf)
-        oid = np.full((T, width), -1)
-        obox[occ_t, slot] = box2d[occ_t, occ_a]
-        odepth[occ_t, slot] = depth[occ_t, occ_a]
-        oid[occ_t, slot] = occ_a
-        ob, od, oi = obox[ti], odepth[ti], oid[ti]  # (M, W, ...)
-        nearer = (od < depth[ti, ai][:, None]) & (oi != ai[:, None])  # (M, W)
+        obox = np.full((4, width, T), np.nan)
+        odepth = np.full((width, T), np.inf)
+        oid = np.full((width, T), -1)
+        obox[:, slot, occ_t] = box2d.reshape(-1, 4).take(occ_flat, axis=0).T
+        odepth[slot, occ_t] = depth.reshape(-1).take(occ_flat)
+        oid[slot, occ_t] = occ_a
+        ob = obox[:, :, ti]  # (4, W, M)
+        nearer = (odepth[:, ti] < d) & (oid[:, ti] != ai)  # (W, M)
         with np.errstate(invalid="ignore"):
-            inside = (
-                (su[:, :, None] >= ob[:, None, :, 0])
-                & (su[:, :, None] <= ob[:, None, :, 2])
-                & (sv[:, :, None] >= ob[:, None, :, 1])
-                & (sv[:, :, None] <= ob[:, None, :, 3])
-            )
-        hidden |= (inside & nearer[:, None, :]).any(axis=2)
+            in_u = (su[:, None] >= ob[0]) & (su[:, None] <= ob[2])  # (3, W, M)
+            in_v = (sv[:, None] >= ob[1]) & (sv[:, None] <= ob[3]) & nearer
+        hidden |= (in_v[:, None] & in_u[None]).any(axis=2)
 
     if buildings is not None and buildings.tree is not None:
-        # One ray per sample column, at the box's middle row and the agent's depth.
-        cols = su[:, [0, 1, 2]]
-        mid_v = sv[:, 4:5].repeat(3, axis=1)
-        d = depth[ti, ai][:, None]
-        Kinv = np.linalg.inv(K)
-        rays_cam = (
-            np.stack([cols, mid_v, np.ones_like(cols)], axis=-1) @ Kinv.T * d[..., None]
-        )  # (M,3,3)
-        R = extrinsic[ti, :, :3]
-        t = extrinsic[ti, :, 3]
-        centre = -np.einsum("mji,mj->mi", R, t)  # camera centre, world
-        world = np.einsum("mji,mkj->mki", R, rays_cam) + centre[:, None, :]
-        start = np.repeat(centre[:, None, :2], 3, axis=1).reshape(-1, 2)
-        blocked = buildings.blocked(start, world[..., :2].reshape(-1, 2)).reshape(-1, 3)
-        hidden |= np.tile(blocked, (1, 3))  # columns repeat along rows in the 3x3 grid
+        # One ray per sample column, at the box's middle row and the agent's depth: the
+        # camera-frame point d * K^-1 (u, v, 1), taken to the world by R^T and the centre.
+        Ki = np.linalg.inv(K)
+        mid = sv[1]
+        cam_pt = [d * (Ki[j, 0] * su + Ki[j, 1] * mid + Ki[j, 2]) for j in range(3)]  # 3 x (3, M)
+        R = extrinsic[:, :, :3]
+        centre = -np.einsum("tji,tj->ti", R, extrinsic[:, :, 3])  # (T, 3) camera centres
+        Rm = R.reshape(T, 9).T[:, ti]  # (9, M): R[j, i] at row 3 * j + i
+        cx, cy = centre[ti, 0], centre[ti, 1]
+        end_x = Rm[0] * cam_pt[0] + Rm[3] * cam_pt[1] + Rm[6] * cam_pt[2] + cx
+        end_y = Rm[1] * cam_pt[0] + Rm[4] * cam_pt[1] + Rm[7] * cam_pt[2] + cy
+        start = np.stack([np.broadcast_to(cx, (3, M)), np.broadcast_to(cy, (3, M))], axis=-1)
+        end = np.stack([end_x, end_y], axis=-1)
+        blocked = buildings.blocked(start.reshape(-1, 2), end.reshape(-1, 2)).reshape(3, M)
+        hidden |= blocked[None]  # a blocked column hides that column in every row
 
-    occ[ti, ai] = hidden.mean(axis=1)
+    occ.reshape(-1)[flat] = hidden.reshape(9, M).sum(axis=0) / 9.0
     return occ
