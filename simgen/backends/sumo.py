@@ -9,8 +9,8 @@ front-bumper (or a person's nose) to the centre of the footprint.
 
 from __future__ import annotations
 
+import gc
 import itertools
-import math
 import tempfile
 from pathlib import Path
 
@@ -32,7 +32,9 @@ VTYPES = {
 }
 PED = ("pedestrian", 0.3, 0.5, 1.72)  # type, length, width, height (m)
 EGO_OFFSET = 2.3  # m, half the ego's length: front bumper -> footprint centre
-_NO_EGO = (math.nan,) * 4
+# While recording, the ego's route is extended (or a lost ego re-added) every this many
+# steps (0.5 s at 10 fps; SUMO's edges take longer than that to drive).
+EGO_CHECK_EVERY = 5
 
 _active: str | None = None  # the label of the simulation running in this process
 
@@ -200,6 +202,7 @@ class SumoBackend:
         self._ego_edges: list[str] = _class_edges(self.net_file)["passenger"]
         self._ego_route_len = 0
         self._ego_count = 0
+        self._steps = 0
         self.libsumo = None
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -346,7 +349,8 @@ class SumoBackend:
         """Step ``n_frames`` times, reading every agent's position and angle after each step.
 
         This loop is the generator's hot path (one getter call per agent and frame for the
-        position, one for the angle), so lookups are hoisted out of it.
+        position, one for the angle), so lookups are hoisted out of it and everything else
+        (the ego's rows, the arrays) is done once after it.
         """
         vlist, plist, vpos, vang, ppos, pang, now, _, step = self._getters
         xy: list[tuple[float, float]] = []
@@ -354,43 +358,67 @@ class SumoBackend:
         xy_ext, ang_ext = xy.extend, ang.extend
         codes: list[np.ndarray] = []
         times: list[float] = []
-        egos: list[tuple[float, ...]] = []
         # SUMO's ID lists rarely change between steps: reuse the previous frame's codes.
         last_ids: tuple[str, ...] = ()
         last_codes = np.zeros(0, dtype=np.int64)
         with_ego = self.with_ego
-        for _ in range(n_frames):
-            step()
-            vids = vlist()
-            pids = plist()
-            ego = _NO_EGO
-            if with_ego:
-                self._keep_ego_driving(vids)
-                if EGO in vids:
-                    k = vids.index(EGO)
-                    vids = vids[:k] + vids[k + 1 :]
-                    ex, ey = vpos(EGO)
-                    eh = math.radians(90.0 - vang(EGO))
-                    ego = (ex - EGO_OFFSET * math.cos(eh), ey - EGO_OFFSET * math.sin(eh), 0.0, eh)
-            xy_ext(map(vpos, vids))
-            xy_ext(map(ppos, pids))
-            ang_ext(map(vang, vids))
-            ang_ext(map(pang, pids))
-            ids = vids + pids
-            if ids != last_ids:
-                last_ids, last_codes = ids, self._codes_of(ids)
-            codes.append(last_codes)
-            times.append(now())
-            egos.append(ego)
-        M = len(ang)
+        # The loop keeps ~10^4 small tuples alive, which would set off Python's cyclic
+        # collector hundreds of times a scene (a few ms); tuples of floats hold no cycles.
+        gc_was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            for _ in range(n_frames):
+                step()
+                vids = vlist()
+                pids = plist()
+                if with_ego:
+                    self._steps += 1
+                    if self._steps % EGO_CHECK_EVERY == 0:
+                        self._keep_ego_driving(vids)
+                xy_ext(map(vpos, vids))
+                xy_ext(map(ppos, pids))
+                ang_ext(map(vang, vids))
+                ang_ext(map(pang, pids))
+                ids = vids + pids
+                if ids != last_ids:
+                    last_ids, last_codes = ids, self._codes_of(ids)
+                codes.append(last_codes)
+                times.append(now())
+            M = len(ang)
+            frame = np.repeat(np.arange(n_frames), [len(c) for c in codes])
+            agent = np.concatenate(codes) if codes else np.zeros(0, dtype=np.int64)
+            xy_arr = np.fromiter(itertools.chain.from_iterable(xy), np.float64, 2 * M)
+            heading = np.radians(90.0 - np.asarray(ang, dtype=np.float64))
+            del xy, ang, xy_ext, ang_ext  # free the tuples before the collector runs again
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+        xy_arr = xy_arr.reshape(M, 2)
+        ego = np.full((n_frames, 4), np.nan)
+        code = self._codes.get(EGO)
+        if code is not None:
+            mine = agent == code
+            if mine.any():
+                f, h = frame[mine], heading[mine]
+                ego[f, 0] = xy_arr[mine, 0] - EGO_OFFSET * np.cos(h)
+                ego[f, 1] = xy_arr[mine, 1] - EGO_OFFSET * np.sin(h)
+                ego[f, 2] = 0.0
+                ego[f, 3] = h
+                keep = ~mine
+                frame, agent, xy_arr, heading = (
+                    frame[keep],
+                    agent[keep],
+                    xy_arr[keep],
+                    heading[keep],
+                )
         return FrameBatch(
             time=np.asarray(times, dtype=np.float64),
-            frame=np.repeat(np.arange(n_frames), [len(c) for c in codes]),
-            agent=np.concatenate(codes) if codes else np.zeros(0, dtype=np.int64),
+            frame=frame,
+            agent=agent,
             ids=self._id_list,
-            xy=np.fromiter(itertools.chain.from_iterable(xy), np.float64, 2 * M).reshape(M, 2),
-            heading=np.radians(90.0 - np.asarray(ang, dtype=np.float64)),
-            ego=np.asarray(egos, dtype=np.float64).reshape(n_frames, 4),
+            xy=xy_arr,
+            heading=heading,
+            ego=ego,
         )
 
     def lonlat(self, x: float, y: float) -> tuple[float, float]:
