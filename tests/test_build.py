@@ -3,7 +3,7 @@
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
-from simgen.build import stack_frames
+from simgen.build import _fast_proj, stack_frames, to_latlon
 
 INFOS = {
     "car1": AgentInfo("car1", "vehicle", 4.0, 1.8, 1.5, offset=2.0),
@@ -70,3 +70,18 @@ def test_camera_path_decides_membership():
     passing = np.array([[0.0, 0.0], [45.0, 0.0]])
     assert len(stack_frames(batch, INFOS.__getitem__, staying, 10.0)[0]) == 0
     assert stack_frames(batch, INFOS.__getitem__, passing, 10.0)[0].tolist() == ["ped9"]
+
+
+def test_fast_latlon_agrees_with_the_exact_projection_over_a_map():
+    # The map projection as netconvert writes it; +approx must not move a point by more
+    # than a micrometre anywhere within 5 km of the origin (1e-11 degrees ~ 1 micrometre).
+    from pyproj import Transformer
+
+    proj = "+proj=tmerc +lat_0=40.5215 +lon_0=-74.458 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+    assert _fast_proj(proj).endswith("+approx")
+    xy = np.random.default_rng(0).uniform(-5000, 5000, size=(2000, 2))
+    exact = Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
+    lon, lat = exact.transform(xy[:, 0], xy[:, 1])
+    np.testing.assert_allclose(to_latlon(xy, proj), np.stack([lat, lon], 1), rtol=0, atol=1e-11)
+    # The origin maps to lat_0, lon_0.
+    np.testing.assert_allclose(to_latlon(np.zeros((1, 2)), proj), [[40.5215, -74.458]], atol=1e-12)

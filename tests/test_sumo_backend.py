@@ -73,6 +73,49 @@ def test_recording_reports_centres_types_and_the_ego(grid):
     assert (info.type, info.length, info.offset) == ("vehicle", 4.6, 2.3)
 
 
+def test_recorded_rows_are_what_sumo_reports(grid):
+    # The last recorded frame against libsumo's public getters at that moment.
+    import gc
+    import math
+
+    import libsumo
+
+    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 200.0, seed=5)
+    backend.start()
+    try:
+        backend.warm_up(60.0)
+        batch = backend.record(12)
+        assert gc.isenabled()  # the collector is paused only inside the loop
+        gc.disable()
+        backend.record(1)
+        assert not gc.isenabled()  # ... and a caller's choice is kept
+        gc.enable()
+        batch = backend.record(3)
+        last = batch.frame == batch.n_frames - 1
+        got = {
+            batch.ids[a]: (x, y, h)
+            for a, (x, y), h in zip(
+                batch.agent[last], batch.xy[last], batch.heading[last], strict=True
+            )
+        }
+        want = {}
+        for dom in (libsumo.vehicle, libsumo.person):
+            for a in dom.getIDList():
+                if a != "ego":
+                    x, y = dom.getPosition(a)
+                    want[a] = (x, y, math.radians(90.0 - dom.getAngle(a)))
+        ex, ey = libsumo.vehicle.getPosition("ego")
+        eh = math.radians(90.0 - libsumo.vehicle.getAngle("ego"))
+    finally:
+        backend.close()
+    assert got.keys() == want.keys() and len(got) > 5
+    for a, row in want.items():
+        np.testing.assert_allclose(got[a], row, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        batch.ego[-1], [ex - 2.3 * math.cos(eh), ey - 2.3 * math.sin(eh), 0.0, eh], atol=1e-9
+    )
+
+
 def test_buildings_stay_off_the_roads(grid):
     import shapely
 
