@@ -130,6 +130,12 @@ def ratio_part(n: int, per_sim: int, repeats: int) -> None:
         f"  ratio generator / raw: median {median:.2f} over {len(ratios)} simulations "
         f"(range {ratios[0]:.2f}-{ratios[-1]:.2f}; goal <= 1.5)"
     )
+    per = cfg.scenes_per_sim
+    for chunk, (r, g) in enumerate(zip(raws, gens, strict=True)):
+        runs = " ".join(
+            f"{1000 * x / per:.1f}/{1000 * y / per:.1f}" for x, y in zip(r, g, strict=True)
+        )
+        print(f"    simulation {chunk}: ms a scene, raw/generator by run: {runs}")
 
 
 def run_cli(args: list[str]) -> tuple[float, float]:

@@ -388,7 +388,9 @@ class SumoBackend:
             frame = np.repeat(np.arange(n_frames), [len(c) for c in codes])
             agent = np.concatenate(codes) if codes else np.zeros(0, dtype=np.int64)
             xy_arr = np.fromiter(itertools.chain.from_iterable(xy), np.float64, 2 * M)
-            heading = np.radians(90.0 - np.asarray(ang, dtype=np.float64))
+            heading = np.fromiter(ang, np.float64, M)  # SUMO's angle: degrees clockwise from north
+            np.subtract(90.0, heading, out=heading)
+            np.radians(heading, out=heading)
             del xy, ang, xy_ext, ang_ext  # free the tuples before the collector runs again
         finally:
             if gc_was_enabled:
