@@ -5,9 +5,11 @@ Prints three figures:
 1. ratio: the generator's time for a set of chunks (start SUMO, simulate, project,
    occlusion, noise, write Parquet) divided by raw libsumo stepping of the same simulations
    (same seeds, same trips, same start-up and frames, reading every agent's position with
-   getters). Neither side's warm-up is timed. Each side's figure for a simulation is its
-   fastest of ``--repeats`` alternating runs (noise on a shared machine only adds time);
-   the ratio printed is the median over the simulations. Goal: <= 1.5.
+   libsumo's public getters). Neither side's warm-up is timed. Runs of the two sides
+   alternate, ``--repeats`` times each; every scene's figure is its fastest over the runs
+   (noise on a shared machine only adds time, and it comes in bursts shorter than a run),
+   and so are the start-up and the shard write. The ratio printed is the median over the
+   simulations. Goal: <= 1.5.
 2. end-to-end: ``python -m simgen.generate --n N --workers W`` wall time and scenes/s.
    Goal: 1000 scenes of 200 frames in under 60 s with 2 workers.
 3. peak memory (max RSS of the generator's processes) for two values of ``--n``:
@@ -29,7 +31,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from simgen import seeds
 from simgen.backends.sumo import SumoBackend
@@ -39,9 +44,19 @@ from simgen.config import GeneratorConfig
 from simgen.dataset import write_shard
 
 
-def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
-    """Seconds to start the chunk's simulation and step its recorded frames, reading every
-    agent's position with getters. The warm-up (the same as the generator's) is not timed."""
+@dataclass
+class Run:
+    """One run of one simulation: seconds for start-up, for each scene, and for the rest
+    (writing the shard; zero for raw stepping). The warm-up is never included."""
+
+    start: float
+    scenes: list[float]
+    rest: float = 0.0
+
+
+def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
+    """Start the chunk's simulation and step its recorded frames, reading every agent's
+    position with libsumo's public getters, timing each scene's frames."""
     n_scenes = len(cfg.chunk_scenes(chunk))
     duration = cfg.traffic.warmup + n_scenes * cfg.frames * cfg.dt + 10.0
     t0 = time.perf_counter()
@@ -52,54 +67,65 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> float:
     import libsumo as ls
 
     V, Pn = ls.vehicle, ls.person
+    scenes = []
     try:
-        t_warm = time.perf_counter()
+        start = time.perf_counter() - t0
         backend.warm_up(cfg.traffic.warmup)
-        warm = time.perf_counter() - t_warm
-        for _ in range(n_scenes * cfg.frames):
-            ls.simulationStep()
-            for v in V.getIDList():
-                V.getPosition(v)
-            for p in Pn.getIDList():
-                Pn.getPosition(p)
+        for _ in range(n_scenes):
+            t = time.perf_counter()
+            for _ in range(cfg.frames):
+                ls.simulationStep()
+                for v in V.getIDList():
+                    V.getPosition(v)
+                for p in Pn.getIDList():
+                    Pn.getPosition(p)
+            scenes.append(time.perf_counter() - t)
     finally:
+        t = time.perf_counter()
         backend.close()
-    return time.perf_counter() - t0 - warm
+        start += time.perf_counter() - t
+    return Run(start, scenes)
 
 
-def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> float:
-    """Seconds the generator spends on the chunk's scenes (simulate, label, write), its
-    warm-up excluded as in :func:`raw_stepping`."""
+def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> Run:
+    """The generator on the chunk: start-up, each scene (simulate and label) and the shard
+    write, timed apart; the warm-up is excluded as in :func:`raw_stepping`."""
     info, buildings = load_map_info(map_dir)
-    warm = 0.0
+    marks: list[float] = []
     original = SumoBackend.warm_up
 
     def timed_warm_up(self, seconds):
-        nonlocal warm
-        t = time.perf_counter()
+        marks.append(time.perf_counter())
         original(self, seconds)
-        warm += time.perf_counter() - t
+        marks.append(time.perf_counter())
 
     SumoBackend.warm_up = timed_warm_up
     try:
         t0 = time.perf_counter()
-        scenes = run_chunk(cfg, chunk, map_dir, info, buildings)
+        scenes = run_chunk(
+            cfg, chunk, map_dir, info, buildings, on_scene=lambda: marks.append(time.perf_counter())
+        )
+        t_end = time.perf_counter()
         write_shard(out, chunk, scenes)
-        return time.perf_counter() - t0 - warm
+        rest = time.perf_counter() - t_end
     finally:
         SumoBackend.warm_up = original
+    start = (marks[0] - t0) + (t_end - marks[-1])  # up to the warm-up, and closing
+    return Run(start, list(np.diff(marks[1:])), rest)
 
 
 def ratio_part(n: int, per_sim: int, repeats: int) -> None:
     """Raw and generator runs of the same simulations, alternating, ``repeats`` times each.
 
-    Timing noise on a shared machine only ever adds time, so each side's figure for a
-    simulation is its fastest run (as ``timeit`` does); the printed ratio is the median over
-    the simulations of fastest generator / fastest raw.
+    Timing noise on a shared machine only ever adds time, and on this kind of machine it
+    comes in bursts shorter than a run. So each scene's figure is its fastest over the runs
+    (as ``timeit`` takes the fastest of its repeats), and so are the start-up and the shard
+    write; a simulation's cost is their sum. The printed ratio is the median over the
+    simulations of generator cost / raw cost.
     """
     cfg = GeneratorConfig(n=n, scenes_per_sim=per_sim).validate()
-    raws: list[list[float]] = [[] for _ in range(cfg.n_chunks)]
-    gens: list[list[float]] = [[] for _ in range(cfg.n_chunks)]
+    raws: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
+    gens: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
     with tempfile.TemporaryDirectory() as tmp:
         map_dir = build_map(
             cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
@@ -108,20 +134,21 @@ def ratio_part(n: int, per_sim: int, repeats: int) -> None:
         generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
         for rep in range(repeats):
             for chunk in range(cfg.n_chunks):
+                out = Path(tmp) / f"ds{rep}"
                 if (chunk + rep) % 2 == 0:
                     raws[chunk].append(raw_stepping(cfg, chunk, net))
-                    gens[chunk].append(generator(cfg, chunk, map_dir, Path(tmp) / f"ds{rep}"))
+                    gens[chunk].append(generator(cfg, chunk, map_dir, out))
                 else:
-                    gens[chunk].append(generator(cfg, chunk, map_dir, Path(tmp) / f"ds{rep}"))
+                    gens[chunk].append(generator(cfg, chunk, map_dir, out))
                     raws[chunk].append(raw_stepping(cfg, chunk, net))
-    raw_best = [min(r) for r in raws]
-    gen_best = [min(g) for g in gens]
-    ratios = sorted(g / r for g, r in zip(gen_best, raw_best, strict=True))
+    raw_cost = [_fastest(r) for r in raws]
+    gen_cost = [_fastest(g) for g in gens]
+    ratios = sorted(g / r for g, r in zip(gen_cost, raw_cost, strict=True))
     median = statistics.median(ratios)
-    raw, gen = sum(raw_best), sum(gen_best)
+    raw, gen = sum(raw_cost), sum(gen_cost)
     print(
         f"[ratio] {n} scenes x {cfg.frames} frames in {cfg.n_chunks} simulations, one process, "
-        f"fastest of {repeats} runs each"
+        f"fastest of {repeats} runs per scene"
     )
     print("        (start-up and recorded frames; the warm-up is the same in both and not timed)")
     print(f"  raw libsumo stepping + position getters: {raw:7.2f} s  ({n / raw:6.1f} scenes/s)")
@@ -132,10 +159,24 @@ def ratio_part(n: int, per_sim: int, repeats: int) -> None:
     )
     per = cfg.scenes_per_sim
     for chunk, (r, g) in enumerate(zip(raws, gens, strict=True)):
-        runs = " ".join(
-            f"{1000 * x / per:.1f}/{1000 * y / per:.1f}" for x, y in zip(r, g, strict=True)
+        whole = " ".join(
+            f"{1000 * _total(x) / per:.0f}/{1000 * _total(y) / per:.0f}"
+            for x, y in zip(r, g, strict=True)
         )
-        print(f"    simulation {chunk}: ms a scene, raw/generator by run: {runs}")
+        print(
+            f"    simulation {chunk}: {1000 * raw_cost[chunk] / per:.1f} vs "
+            f"{1000 * gen_cost[chunk] / per:.1f} ms a scene (whole runs, raw/generator: {whole})"
+        )
+
+
+def _total(run: Run) -> float:
+    return run.start + sum(run.scenes) + run.rest
+
+
+def _fastest(runs: list[Run]) -> float:
+    """Sum over a simulation's parts of each part's fastest time over the runs."""
+    scenes = np.min([r.scenes for r in runs], axis=0)
+    return min(r.start for r in runs) + float(scenes.sum()) + min(r.rest for r in runs)
 
 
 def run_cli(args: list[str]) -> tuple[float, float]:

@@ -69,16 +69,22 @@ def rotation_world_to_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarra
     Rows of each matrix are the camera's x (right), y (down) and z (forward) axes written in
     world coordinates.
     """
-    yaw, pitch, roll = (np.asarray(a, dtype=np.float64) for a in (yaw, pitch, roll))
+    yaw, pitch, roll = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (yaw, pitch, roll)))
     cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
-    zero = np.zeros_like(yaw)
-    forward = np.stack([cp * cy, cp * sy, -sp], axis=-1)
-    right = np.stack([sy, -cy, zero], axis=-1)
-    down = np.cross(forward, right)
-    cr, sr = np.cos(roll)[..., None], np.sin(roll)[..., None]
-    x_axis = cr * right + sr * down
-    y_axis = -sr * right + cr * down
-    return np.stack([x_axis, y_axis, forward], axis=-2)
+    cr, sr = np.cos(roll), np.sin(roll)
+    # forward = (cp cy, cp sy, -sp), right = (sy, -cy, 0), down = forward x right
+    # = (-sp cy, -sp sy, -cp); roll turns right and down about forward.
+    R = np.empty(yaw.shape + (3, 3))
+    R[..., 0, 0] = cr * sy - sr * sp * cy
+    R[..., 0, 1] = -cr * cy - sr * sp * sy
+    R[..., 0, 2] = -sr * cp
+    R[..., 1, 0] = -sr * sy - cr * sp * cy
+    R[..., 1, 1] = sr * cy - cr * sp * sy
+    R[..., 1, 2] = -cr * cp
+    R[..., 2, 0] = cp * cy
+    R[..., 2, 1] = cp * sy
+    R[..., 2, 2] = -sp
+    return R
 
 
 def extrinsics(pose: np.ndarray) -> np.ndarray:
@@ -87,9 +93,13 @@ def extrinsics(pose: np.ndarray) -> np.ndarray:
     Returns (T, 3, 4) float64.
     """
     pose = np.asarray(pose, dtype=np.float64)
-    R = rotation_world_to_camera(pose[:, 3], pose[:, 4], pose[:, 5])
-    t = -np.einsum("tij,tj->ti", R, pose[:, :3])
-    return np.concatenate([R, t[:, :, None]], axis=2)
+    out = np.empty((len(pose), 3, 4))
+    R = out[:, :, :3]
+    R[...] = rotation_world_to_camera(pose[:, 3], pose[:, 4], pose[:, 5])
+    x, y, z = pose[:, 0], pose[:, 1], pose[:, 2]
+    for i in range(3):  # t = -R @ centre
+        out[:, i, 3] = -(R[:, i, 0] * x + R[:, i, 1] * y + R[:, i, 2] * z)
+    return out
 
 
 def projection_matrices(K: np.ndarray, extrinsic: np.ndarray) -> np.ndarray:

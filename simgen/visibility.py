@@ -16,6 +16,8 @@ projects inside the image, its depth is at most ``far`` and its occlusion is at 
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from simgen.backends.base import Building
@@ -47,6 +49,16 @@ class BuildingIndex:
         hit = self._shapely.intersects(self._prepared[poly], lines[line])
         out[line[hit]] = True
         return out
+
+
+@lru_cache(maxsize=4)
+def _cached_inverse(K: tuple[float, ...]) -> np.ndarray:
+    return np.linalg.inv(np.array(K).reshape(3, 3))
+
+
+def _inverse(K: np.ndarray) -> np.ndarray:
+    """K^-1, computed once per distinct intrinsic matrix."""
+    return _cached_inverse(tuple(K.ravel().tolist()))
 
 
 def occlusion(
@@ -103,7 +115,7 @@ def occlusion(
     if buildings is not None and buildings.tree is not None:
         # One ray per sample column, at the box's middle row and the agent's depth: the
         # camera-frame point d * K^-1 (u, v, 1), taken to the world by R^T and the centre.
-        Ki = np.linalg.inv(K)
+        Ki = _inverse(K)
         mid = sv[1]
         cam_pt = [d * (Ki[j, 0] * su + Ki[j, 1] * mid + Ki[j, 2]) for j in range(3)]  # 3 x (3, M)
         R = extrinsic[:, :, :3]
