@@ -144,3 +144,26 @@ def test_unknown_intrinsics_preset_is_a_clear_error():
 
     with pytest.raises(SimgenError, match="zed-720p"):
         cam.get_intrinsics("gopro")
+
+
+def test_rotations_are_proper_and_match_the_axes_built_by_hand():
+    # Rows are the camera's right, down and forward axes; built here from the definitions:
+    # forward from yaw and pitch, right horizontal, down = forward x right, then roll.
+    rng = np.random.default_rng(3)
+    yaw, pitch, roll = rng.uniform(-np.pi, np.pi, (3, 50))
+    R = cam.rotation_world_to_camera(yaw, pitch, roll)
+    for k in range(50):
+        f = np.array(
+            [
+                np.cos(pitch[k]) * np.cos(yaw[k]),
+                np.cos(pitch[k]) * np.sin(yaw[k]),
+                -np.sin(pitch[k]),
+            ]
+        )
+        r = np.array([np.sin(yaw[k]), -np.cos(yaw[k]), 0.0])
+        d = np.cross(f, r)
+        c, s = np.cos(roll[k]), np.sin(roll[k])
+        want = np.stack([c * r + s * d, -s * r + c * d, f])
+        np.testing.assert_allclose(R[k], want, atol=1e-12)
+        np.testing.assert_allclose(R[k] @ R[k].T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R[k]) == pytest.approx(1.0)
