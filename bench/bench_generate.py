@@ -20,6 +20,7 @@ Usage::
     python bench/bench_generate.py                 # all three, defaults as in the goals
     python bench/bench_generate.py --skip-full     # only the ratio and memory parts
     python bench/bench_generate.py --parts ratio   # only the ratio
+    python bench/bench_generate.py --parts phases  # where the generator's time goes
 """
 
 from __future__ import annotations
@@ -221,6 +222,74 @@ def memory_part(ns: list[int]) -> None:
         print(f"  --n {n:5d}: peak {peak} MiB, {wall} s")
 
 
+# (label, module, attribute) of the phases timed by --parts phases, outermost first.
+PHASES = (
+    ("record (step + read positions and headings)", "simgen.backends.sumo", "SumoBackend.record"),
+    ("label: agent selection", "simgen.build", "stack_frames"),
+    ("label: projection", "simgen.camera", "project_box_rows"),
+    ("label: occlusion", "simgen.build", "occlusion"),
+    ("label:   of which building rays", "simgen.visibility", "BuildingIndex.blocked"),
+    ("label: noise", "simgen.build", "draw_noise"),
+    ("label: lat/lon", "simgen.build", "to_latlon"),
+    ("label: all (build_scene)", "simgen.chunk", "build_scene"),
+    ("write: columns", "simgen.dataset", "scene_columns"),
+    ("write: Arrow tables", "simgen.dataset", "columns_table"),
+    ("write: Parquet", "simgen.dataset", "write_parquet"),
+    ("write: checksums", "simgen.dataset", "sha256"),
+    ("write: all (write_shard)", None, "write_shard"),  # None: this module
+)
+
+
+def phases_part(per_sim: int, repeats: int) -> None:
+    """Where the generator's time goes: each phase's time a scene (fastest of ``repeats``
+    runs of one simulation), next to raw stepping of the same simulation."""
+    import importlib
+
+    cfg = GeneratorConfig(n=per_sim, scenes_per_sim=per_sim).validate()
+    totals: dict[str, float] = {}
+    patches = []
+    for label, module, attr in PHASES:
+        owner = sys.modules[__name__] if module is None else importlib.import_module(module)
+        *path, name = attr.split(".")
+        for part in path:
+            owner = getattr(owner, part)
+        original = getattr(owner, name)
+
+        def timed(*args, _f=original, _label=label, **kwargs):
+            t = time.perf_counter()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                totals[_label] = totals.get(_label, 0.0) + time.perf_counter() - t
+
+        patches.append((owner, name, original, timed))
+    best: dict[str, float] = {}
+    raw_best = float("inf")
+    with tempfile.TemporaryDirectory() as tmp:
+        map_dir = build_map(
+            cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
+        )
+        generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
+        for rep in range(repeats):
+            raw_best = min(raw_best, sum(raw_stepping(cfg, 0, map_dir / "net.net.xml").scenes))
+            totals.clear()
+            for owner, name, _, timed in patches:
+                setattr(owner, name, timed)
+            try:
+                generator(cfg, 0, map_dir, Path(tmp) / f"ds{rep}")
+            finally:
+                for owner, name, original, _ in patches:
+                    setattr(owner, name, original)
+            for label, value in totals.items():
+                best[label] = min(best.get(label, float("inf")), value)
+    print(f"[phases] one simulation of {per_sim} scenes, ms a scene, fastest of {repeats} runs:")
+    print(
+        f"  {'raw stepping + position getters (no start-up)':48s} {1000 * raw_best / per_sim:7.2f}"
+    )
+    for label, *_ in PHASES:
+        print(f"  {label:48s} {1000 * best.get(label, 0.0) / per_sim:7.2f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -245,15 +314,17 @@ def main() -> None:
     p.add_argument(
         "--parts",
         nargs="+",
-        choices=("ratio", "full", "memory"),
+        choices=("ratio", "full", "memory", "phases"),
         default=["ratio", "full", "memory"],
-        help="which parts to run (default: all three)",
+        help="which parts to run (default: ratio, full, memory; phases: where the time goes)",
     )
     a = p.parse_args()
     if "ratio" in a.parts:
         ratio_part(a.ratio_n, a.per_sim, a.repeats)
     if "full" in a.parts and not a.skip_full:
         full_part(a.n, a.workers)
+    if "phases" in a.parts:
+        phases_part(a.per_sim, a.repeats)
     if "memory" in a.parts:
         memory_part(a.memory_n)
 
