@@ -36,6 +36,7 @@ class BuildingIndex:
         self._prepared = np.array(self.polygons, dtype=object)
         shapely.prepare(self._prepared)
         self.tree = shapely.STRtree(self.polygons) if self.polygons else None
+        self._bounds = shapely.bounds(self._prepared).T if self.polygons else np.zeros((4, 0))
 
     def blocked(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """For segments (M, 2) -> (M, 2), True where the segment crosses a footprint."""
@@ -48,6 +49,32 @@ class BuildingIndex:
         line, poly = self.tree.query(lines)
         hit = self._shapely.intersects(self._prepared[poly], lines[line])
         out[line[hit]] = True
+        return out
+
+    def blocked_fans(self, start: np.ndarray, ends: np.ndarray) -> np.ndarray:
+        """Rays that share a start: ``start`` (M, 2), ``ends`` (k, M, 2) -> (k, M) bool,
+        True where the segment from ``start[m]`` to ``ends[j, m]`` crosses a footprint.
+
+        Most fans (the k rays of one start) are nowhere near a building. A numpy test of each
+        fan's bounding box against the footprints' boxes finds the few that may be, and only
+        their rays become geometries for :meth:`blocked` (GEOS objects cost ~0.3 us each).
+        """
+        k, M = ends.shape[:2]
+        out = np.zeros((k, M), dtype=bool)
+        if self.tree is None or M == 0:
+            return out
+        xs = np.concatenate([start[None, :, 0], ends[:, :, 0]])
+        ys = np.concatenate([start[None, :, 1], ends[:, :, 1]])
+        x0, x1, y0, y1 = xs.min(axis=0), xs.max(axis=0), ys.min(axis=0), ys.max(axis=0)
+        b = self._bounds  # (4, B): xmin, ymin, xmax, ymax
+        near = (b[0] <= x1.max()) & (b[2] >= x0.min()) & (b[1] <= y1.max()) & (b[3] >= y0.min())
+        nb = b[:, near, None]  # the footprints near any fan, (4, B', 1)
+        maybe = ((x0 <= nb[2]) & (x1 >= nb[0]) & (y0 <= nb[3]) & (y1 >= nb[1])).any(axis=0)
+        fans = np.flatnonzero(maybe)
+        if len(fans):
+            s = np.broadcast_to(start[fans], (k, len(fans), 2)).reshape(-1, 2)
+            e = ends[:, fans].reshape(-1, 2)
+            out[:, fans] = self.blocked(s, e).reshape(k, len(fans))
         return out
 
 
@@ -124,9 +151,9 @@ def occlusion(
         cx, cy = centre[ti, 0], centre[ti, 1]
         end_x = Rm[0] * cam_pt[0] + Rm[3] * cam_pt[1] + Rm[6] * cam_pt[2] + cx
         end_y = Rm[1] * cam_pt[0] + Rm[4] * cam_pt[1] + Rm[7] * cam_pt[2] + cy
-        start = np.stack([np.broadcast_to(cx, (3, M)), np.broadcast_to(cy, (3, M))], axis=-1)
-        end = np.stack([end_x, end_y], axis=-1)
-        blocked = buildings.blocked(start.reshape(-1, 2), end.reshape(-1, 2)).reshape(3, M)
+        blocked = buildings.blocked_fans(
+            np.stack([cx, cy], axis=-1), np.stack([end_x, end_y], axis=-1)
+        )  # (3, M)
         hidden |= blocked[None]  # a blocked column hides that column in every row
 
     occ.reshape(-1)[flat] = hidden.reshape(9, M).sum(axis=0) / 9.0

@@ -72,3 +72,20 @@ def test_not_candidates_get_nan():
     box, depth, every, ext = setup([[10.0, 0.0, 0.0]])
     occ = occlusion(box, depth, np.zeros_like(every), every, ZED.K, ext, None)
     assert np.isnan(occ).all()
+
+
+def test_fans_of_rays_agree_with_one_segment_at_a_time():
+    # 40 square footprints scattered over 200 m; fans of 3 rays from random starts, some
+    # long enough to reach several buildings, some short enough to reach none.
+    rng = np.random.default_rng(11)
+    corners = np.array([[0, 0], [6, 0], [6, 6], [0, 6]], dtype=float)
+    walls = [Building(f"b{k}", 10.0, corners + rng.uniform(0, 200, 2)) for k in range(40)]
+    index = BuildingIndex(walls)
+    start = rng.uniform(0, 200, (300, 2))
+    ends = start + rng.uniform(-40, 40, (3, 300, 2)) * rng.uniform(0, 1, (1, 300, 1))
+    got = index.blocked_fans(start, ends)
+    want = np.stack([index.blocked(start, ends[j]) for j in range(3)])
+    np.testing.assert_array_equal(got, want)
+    assert 0 < want.mean() < 0.5  # the set-up has both outcomes
+    assert BuildingIndex([]).blocked_fans(start, ends).shape == (3, 300)
+    assert not BuildingIndex([]).blocked_fans(start, ends).any()
