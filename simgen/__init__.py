@@ -5,6 +5,6 @@ Entry points: ``python -m simgen.generate`` (make a dataset), ``python -m simgen
 :class:`simgen.scene.Scene` objects.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["__version__"]

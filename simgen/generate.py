@@ -179,6 +179,12 @@ def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) 
                     f"the dataset in {out} was made with a different config; rerun with its flags, "
                     "or use --overwrite or a new --out"
                 )
+            made_by = manifest.get("versions", {}).get("simgen")
+            if made_by != __version__:
+                raise SimgenError(
+                    f"the dataset in {out} was made by simgen {made_by} and this is {__version__}, "
+                    "whose scenes differ; finish it with that version, or use --overwrite or a new --out"
+                )
             return manifest
         else:
             raise SimgenError(

@@ -327,6 +327,20 @@ def test_resume_with_different_flags(capsys, tiny_dataset):
     assert snapshot(tiny_dataset) == before
 
 
+def test_resume_of_a_dataset_from_another_simgen_version(capsys, tiny_dataset, tmp_path):
+    # Another version draws other scenes for the same seed: finishing the dataset with it
+    # would mix the two, so resume refuses and leaves the dataset as it was.
+    ds = tmp_path / "old"
+    shutil.copytree(tiny_dataset, ds)
+    manifest = json.loads((ds / "manifest.json").read_text())
+    manifest["versions"]["simgen"] = "0.0.9"
+    (ds / "manifest.json").write_text(json.dumps(manifest))
+    before = snapshot(ds)
+    line = fails(capsys, tiny(ds, "--resume"))
+    assert "was made by simgen 0.0.9 and this is" in line and "--overwrite" in line
+    assert snapshot(ds) == before
+
+
 @pytest.mark.parametrize("flag", ["--overwrite", "--resume", None])
 def test_refuses_a_folder_that_is_not_a_dataset(capsys, tmp_path, flag):
     folder = tmp_path / "mine"
