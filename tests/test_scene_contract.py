@@ -55,15 +55,28 @@ def test_scenes_have_agents_of_both_kinds_and_some_in_sight(generated):
     assert sum(int((s.present & ~s.visible).sum()) for s in scenes) > 0
 
 
+def _assert_reproduced(got, want, depth, near):
+    """< 1e-6 px where every point involved is beyond the near plane; closer to the camera
+    plane pixel coordinates grow like 1/depth (1e7 px at 5 mm) and any two ways of summing
+    P @ X differ in their last bits, so there the agreement asked is float precision."""
+    err = np.abs(got - want).max(axis=1)
+    beyond = depth > near
+    assert beyond.mean() > 0.9  # the absolute check covers nearly every row
+    np.testing.assert_array_less(err[beyond], 1e-6)
+    scale = np.abs(want[~beyond]).max(axis=1, initial=1.0)
+    np.testing.assert_array_less(err[~beyond], 1e-6 + 1e-10 * scale)
+
+
 def test_reprojection_with_stored_P_reproduces_pixels(generated):
     _, _, _, read = generated
+    near = GeneratorConfig().camera.near
     checked_points = checked_boxes = 0
     for s in read:
         m = s.present & (s.depth > 0)
         t, i = np.nonzero(m)
         hom = np.einsum("mij,mj->mi", s.P[t], np.column_stack([s.pos[t, i], np.ones(len(t))]))
         uv = hom[:, :2] / hom[:, 2:3]
-        np.testing.assert_array_less(np.abs(uv - s.center2d[t, i]), 1e-6)
+        _assert_reproduced(uv, s.center2d[t, i], hom[:, 2], near)
         np.testing.assert_allclose(hom[:, 2], s.depth[t, i], atol=1e-9)
         checked_points += len(t)
         # The box: min/max of the projected 3D box corners, from the stored size and heading.
@@ -73,7 +86,7 @@ def test_reprojection_with_stored_P_reproduces_pixels(generated):
         h = np.einsum("mij,mkj->mki", s.P[t][:, :, :3], corners) + s.P[t][:, None, :, 3]
         cu, cv = h[..., 0] / h[..., 2], h[..., 1] / h[..., 2]
         box = np.column_stack([cu.min(1), cv.min(1), cu.max(1), cv.max(1)]).reshape(-1, 4)
-        np.testing.assert_array_less(np.abs(box - s.box2d[t, i]), 1e-6)
+        _assert_reproduced(box, s.box2d[t, i], h[..., 2].min(axis=1), near)
         checked_boxes += len(t)
     assert checked_points > 100 and checked_boxes > 100
 
