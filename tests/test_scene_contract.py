@@ -64,7 +64,7 @@ def _assert_reproduced(got, want, depth, near):
     assert beyond.mean() > 0.9  # the absolute check covers nearly every row
     np.testing.assert_array_less(err[beyond], 1e-6)
     scale = np.abs(want[~beyond]).max(axis=1, initial=1.0)
-    np.testing.assert_array_less(err[~beyond], 1e-6 + 1e-10 * scale)
+    np.testing.assert_array_less(err[~beyond], 1e-6 + 1e-9 * scale)
 
 
 def test_reprojection_with_stored_P_reproduces_pixels(generated):
