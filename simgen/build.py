@@ -139,11 +139,10 @@ def build_scene(
         heading.reshape(-1).take(flat),
         size.take(i, axis=0),
     )
-    u, v = c2[:, 0], c2[:, 1]
     x1, y1, x2, y2 = b.T
     with np.errstate(invalid="ignore"):
         front = d > c.near
-        fov = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        fov = front & cam.in_image(c2, W, H)
         box_ok = front & np.isfinite(x1) & np.isfinite(y1) & np.isfinite(x2) & np.isfinite(y2)
         overlap = box_ok & (x2 > 0) & (x1 < W) & (y2 > 0) & (y1 < H)
     center2d = grid.scatter(flat, (T, N, 2), c2)

@@ -37,3 +37,12 @@ def scatter(
         for j in range(k):  # one 1-D assignment per trailing element
             out[base + j] = v[:, j]
     return out.reshape(shape)
+
+
+def take_frames(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``a[idx[t, i], i]`` for a grid ``a`` (T, N, ...) and frame indices ``idx`` (T, N):
+    each agent's value at another frame of its own column (``take_along_axis`` on axis 0,
+    as one flat take)."""
+    T, N = a.shape[:2]
+    flat = (idx * N + np.arange(N)).reshape(-1)
+    return gather(a, flat).reshape(a.shape)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from simgen import grid
 from simgen.errors import SimgenError
 from simgen.noise_models import (  # noqa: F401  (re-exported)
     NOISE_TYPES,
@@ -72,12 +73,7 @@ def resample_fixes(
     tp, tn, tc = time[p], time[n], time[:, None]
     near = np.where(tc - tp <= tn - tc + 1e-9, p, n)  # a tie takes the earlier fix
 
-    col = np.arange(N)
-
-    def at(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        # a[idx[t, i], i] as one flat take (several times faster than take_along_axis)
-        flat = (idx * N + col).reshape(-1)
-        return a.reshape(T * N, *a.shape[2:]).take(flat, axis=0).reshape(a.shape)
+    at = grid.take_frames
 
     span = tn - tp
     w = np.where(span > 0, (tc - tp) / np.where(span > 0, span, 1.0), 0.0)

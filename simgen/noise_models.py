@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from simgen import grid
 from simgen.errors import SimgenError
 
 
@@ -346,9 +347,8 @@ class Dropout(NoiseModel):
         swaps = np.cumsum(to_bad & ~stay_bad, axis=0)
         k = np.arange(n_frames)[:, None]
         last = np.maximum.accumulate(np.where(const, k, 0), axis=0)
-        at_last = (last * n_agents + np.arange(n_agents)).reshape(-1)  # flat [last[t, i], i]
-        flips = (swaps - swaps.reshape(-1).take(at_last).reshape(swaps.shape)) % 2 == 1
-        bad = value.reshape(-1).take(at_last).reshape(value.shape) ^ flips
+        flips = (swaps - grid.take_frames(swaps, last)) % 2 == 1
+        bad = grid.take_frames(value, last) ^ flips
         if (self.loss_good, self.loss_bad) == (0.0, 1.0):
             return ~bad  # a fix is lost exactly in the bad state: no loss draw needed
         loss = rng.random((n_frames, n_agents))

@@ -56,3 +56,12 @@ def test_no_rows():
     out = grid.scatter(np.zeros(0, dtype=np.int64), (3, 0, 2), np.zeros((0, 2)))
     assert out.shape == (3, 0, 2)
     assert grid.gather(np.zeros((3, 0, 2)), np.zeros(0, dtype=np.int64)).shape == (0, 2)
+
+
+def test_take_frames_matches_take_along_axis():
+    rng = np.random.default_rng(2)
+    idx = rng.integers(0, 7, size=(7, 5))
+    for trailing in ((), (2,)):
+        a = rng.normal(size=(7, 5) + trailing)
+        want = np.take_along_axis(a, idx.reshape(idx.shape + (1,) * len(trailing)), axis=0)
+        np.testing.assert_array_equal(grid.take_frames(a, idx), want)
