@@ -137,6 +137,10 @@ def project(P: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uv.reshape(*points.shape[:-1], 2), depth.reshape(points.shape[:-1])
 
 
+# Signs of the half-length and half-width offsets of a box's 4 ground corners, in order.
+_GROUND_SIGNS = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=np.float64)
+
+
 def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
     """The 8 corners of agents' 3D boxes.
 
@@ -151,9 +155,8 @@ def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.nd
     c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
     half_l = 0.5 * size[..., 0:1]
     half_w = 0.5 * size[..., 1:2]
-    signs = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=np.float64)
-    dl = signs[:, 0] * half_l  # (..., 4)
-    dw = signs[:, 1] * half_w
+    dl = _GROUND_SIGNS[:, 0] * half_l  # (..., 4)
+    dw = _GROUND_SIGNS[:, 1] * half_w
     x = pos[..., 0:1] + dl * c - dw * s
     y = pos[..., 1:2] + dl * s + dw * c
     z0 = np.broadcast_to(pos[..., 2:3], x.shape)
@@ -166,8 +169,7 @@ def box_corners(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.nd
 # Corner k of a box is ref + a*l/2*f + b*w/2*s + c*h*up with (a, b, c) in this table (the
 # order of box_corners: 4 ground corners, then the 4 roof corners).
 _CORNER_SIGNS = np.array(
-    [[1, a, b, c] for c in (0, 1) for a, b in ((1, 1), (1, -1), (-1, -1), (-1, 1))],
-    dtype=np.float64,
+    [[1.0, a, b, c] for c in (0.0, 1.0) for a, b in _GROUND_SIGNS], dtype=np.float64
 )
 
 
