@@ -37,12 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen import seeds
 from simgen.backends.sumo import SumoBackend
-from simgen.backends.sumo_map import build_map, map_name
-from simgen.chunk import load_map_info, run_chunk
+from simgen.chunk import make_backend, run_chunk
 from simgen.config import GeneratorConfig
 from simgen.dataset import write_shard
+from simgen.generate import make_map
+from simgen.maps import open_map
 
 
 @dataclass
@@ -59,11 +59,8 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
     """Start the chunk's simulation and step its recorded frames, reading every agent's
     position with libsumo's public getters, timing each scene's frames."""
     n_scenes = len(cfg.chunk_scenes(chunk))
-    duration = cfg.traffic.warmup + n_scenes * cfg.frames * cfg.dt + 10.0
     t0 = time.perf_counter()
-    backend = SumoBackend(
-        net, cfg.traffic, cfg.dt, duration, seeds.sim_seed(cfg.seed, chunk), ego=True
-    )
+    backend = make_backend(cfg, chunk, net)
     backend.start()
     import libsumo as ls
 
@@ -91,7 +88,7 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
 def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> Run:
     """The generator on the chunk: start-up, each scene (simulate and label) and the shard
     write, timed apart; the warm-up is excluded as in :func:`raw_stepping`."""
-    info, buildings = load_map_info(map_dir)
+    info, buildings = open_map(map_dir)
     marks: list[float] = []
     original = SumoBackend.warm_up
 
@@ -128,9 +125,7 @@ def ratio_part(n: int, per_sim: int, repeats: int) -> None:
     raws: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
     gens: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
     with tempfile.TemporaryDirectory() as tmp:
-        map_dir = build_map(
-            cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
-        )
+        map_dir = make_map(cfg, Path(tmp))
         net = map_dir / "net.net.xml"
         generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
         for rep in range(repeats):
@@ -232,10 +227,10 @@ PHASES = (
     ("label: noise", "simgen.build", "draw_noise"),
     ("label: lat/lon", "simgen.build", "to_latlon"),
     ("label: all (build_scene)", "simgen.chunk", "build_scene"),
-    ("write: columns", "simgen.dataset", "scene_columns"),
-    ("write: Arrow tables", "simgen.dataset", "columns_table"),
-    ("write: Parquet", "simgen.dataset", "write_parquet"),
-    ("write: checksums", "simgen.dataset", "sha256"),
+    ("write: columns", "simgen.dataset.writer", "scene_columns"),
+    ("write: Arrow tables", "simgen.dataset.writer", "columns_table"),
+    ("write: Parquet", "simgen.dataset.writer", "write_parquet"),
+    ("write: checksums", "simgen.dataset.writer", "sha256"),
     ("write: all (write_shard)", None, "write_shard"),  # None: this module
 )
 
@@ -266,9 +261,7 @@ def phases_part(per_sim: int, repeats: int) -> None:
     best: dict[str, float] = {}
     raw_best = float("inf")
     with tempfile.TemporaryDirectory() as tmp:
-        map_dir = build_map(
-            cfg.map, cfg.buildings, cfg.seed, Path(tmp) / "maps" / map_name(cfg.map)
-        )
+        map_dir = make_map(cfg, Path(tmp))
         generator(cfg, 0, map_dir, Path(tmp) / "warm")  # imports and caches, not timed
         for rep in range(repeats):
             raw_best = min(raw_best, sum(raw_stepping(cfg, 0, map_dir / "net.net.xml").scenes))

@@ -8,8 +8,6 @@ project points and boxes, decide visibility, and draw the positioning noise.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -17,42 +15,11 @@ from simgen import camera as cam
 from simgen import grid
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.config import GeneratorConfig
-from simgen.noise import draw_noise
+from simgen.geo import to_latlon
+from simgen.maps import MapInfo
+from simgen.noise.draw import draw_noise
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex, occlusion
-
-
-@dataclass(frozen=True)
-class MapInfo:
-    name: str
-    proj: str
-    lat0: float
-    lon0: float
-
-
-@lru_cache(maxsize=8)
-def _transformer(proj: str):
-    from pyproj import Transformer
-
-    return Transformer.from_crs(_fast_proj(proj), "EPSG:4326", always_xy=True)
-
-
-def _fast_proj(proj: str) -> str:
-    """``proj`` with PROJ's ``+approx`` (Evenden-Snyder) transverse Mercator where it applies.
-
-    It is about a third faster than PROJ's default (Poder-Engsager) and agrees with it to
-    ~1e-14 degrees (nanometres) within a few kilometres of the central meridian, which is
-    where a simulated map lies (tests/test_build.py checks the agreement).
-    """
-    if ("+proj=tmerc" in proj or "+proj=utm" in proj) and "+approx" not in proj:
-        return f"{proj} +approx"
-    return proj
-
-
-def to_latlon(xy: np.ndarray, proj: str) -> np.ndarray:
-    """World points (..., 2) metres -> (..., 2) WGS84 (lat, lon) degrees with the map's projection."""
-    lon, lat = _transformer(proj).transform(xy[..., 0], xy[..., 1])
-    return np.stack([lat, lon], axis=-1)
 
 
 def stack_frames(
@@ -204,4 +171,7 @@ def build_scene(
         occlusion=occ,
         visible=visible,
         extras=drawn.extras,  # noise-drawn extra track columns (simgen.noise)
+        near=c.near,
+        far=c.far,
+        max_occlusion=c.max_occlusion,
     )

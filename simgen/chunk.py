@@ -6,34 +6,26 @@ so a dataset is the same whatever the number of workers.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from simgen import camera as cam
 from simgen import seeds
-from simgen.build import MapInfo, build_scene
+from simgen.backends.sumo import SumoBackend
+from simgen.backends.sumo_map import read_net
+from simgen.build import build_scene
 from simgen.config import GeneratorConfig
+from simgen.maps import MapInfo
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex
-
-
-@dataclass(frozen=True)
-class StaticView:
-    """A fixed camera: pose (6,) looking at a junction."""
-
-    pose: np.ndarray
 
 
 def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
     """Candidate fixed-camera poses: on each incoming road of each traffic-light junction,
     ``static_offset`` metres back from the junction, just past the right sidewalk, facing it."""
-    from simgen.backends.sumo_map import _read_net
-
-    net = _read_net(str(net_file))
+    net = read_net(str(net_file))
     c = cfg.camera
     views = []
     for node in sorted(net.getNodes(), key=lambda n: n.getID()):
@@ -55,6 +47,24 @@ def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
     return views
 
 
+def make_backend(
+    cfg: GeneratorConfig, chunk: int, net_file: Path, work_dir: Path | None = None
+) -> SumoBackend:
+    """The (not yet started) simulation of chunk ``chunk``: its traffic, seed and duration."""
+    t = cfg.traffic
+    return SumoBackend(
+        net_file,
+        cfg.dt,
+        cfg.sim_duration(len(cfg.chunk_scenes(chunk))),
+        seeds.sim_seed(cfg.seed, chunk),
+        vehicle_rate=t.vehicle_rate,
+        pedestrian_rate=t.pedestrian_rate,
+        shares={"truck": t.truck_share, "bus": t.bus_share, "bicycle": t.bicycle_share},
+        ego=cfg.camera.mode == "ego",
+        work_dir=work_dir,
+    )
+
+
 def run_chunk(
     cfg: GeneratorConfig,
     chunk: int,
@@ -68,23 +78,12 @@ def run_chunk(
 
     ``work_dir`` holds the simulation's temporary files (see :class:`SumoBackend`).
     """
-    from simgen.backends.sumo import SumoBackend
-
     scene_ids = cfg.chunk_scenes(chunk)
     T = cfg.frames
-    duration = cfg.traffic.warmup + len(scene_ids) * T * cfg.dt + 10.0
     net_file = Path(map_dir) / "net.net.xml"
     ego = cfg.camera.mode == "ego"
     views = static_views(net_file, cfg) if not ego else []
-    backend = SumoBackend(
-        net_file,
-        cfg.traffic,
-        cfg.dt,
-        duration,
-        seeds.sim_seed(cfg.seed, chunk),
-        ego=ego,
-        work_dir=work_dir,
-    )
+    backend = make_backend(cfg, chunk, net_file, work_dir)
     scenes: list[Scene] = []
     noise_desc = cfg.noise.resolved()
     backend.start()
@@ -132,11 +131,3 @@ def fill_gaps(ego: np.ndarray) -> np.ndarray:
     first = np.flatnonzero(ok)[0]
     idx[idx < 0] = first
     return ego[idx]
-
-
-def load_map_info(map_dir: Path) -> tuple[MapInfo, BuildingIndex]:
-    from simgen.backends.sumo_map import load_buildings
-
-    meta = json.loads((Path(map_dir) / "map.json").read_text())
-    info = MapInfo(meta["name"], meta["proj"], meta["lat0"], meta["lon0"])
-    return info, BuildingIndex(load_buildings(map_dir))

@@ -12,9 +12,9 @@ from typing import Any
 
 from simgen.camera import INTRINSICS_PRESETS, Mount
 from simgen.errors import SimgenError
-from simgen.noise import NoiseConfig
+from simgen.noise.config import NoiseConfig
 
-BACKENDS = ("sumo", "highway")
+BACKENDS = ("sumo",)
 MAP_KINDS = ("grid", "spider", "rand")
 CAMERA_MODES = ("ego", "static")
 
@@ -94,6 +94,11 @@ class GeneratorConfig:
     @property
     def n_chunks(self) -> int:
         return -(-self.n // self.scenes_per_sim)
+
+    def sim_duration(self, n_scenes: int) -> float:
+        """Seconds of traffic one simulation draws for ``n_scenes`` scenes: the warm-up, the
+        recorded frames and a 10 s margin."""
+        return self.traffic.warmup + n_scenes * self.frames * self.dt + 10.0
 
     def chunk_scenes(self, chunk: int) -> range:
         start = chunk * self.scenes_per_sim

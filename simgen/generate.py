@@ -9,29 +9,25 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
 import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from simgen import __version__
+from simgen.backends.sumo_map import build_map, map_name
+from simgen.chunk import run_chunk
 from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
-from simgen.dataset import (
-    FORMAT,
-    FORMAT_VERSION,
-    MANIFEST,
-    TABLES,
-    read_manifest,
-    sha256,
-    write_json_atomic,
-    write_shard,
-)
+from simgen.dataset.files import write_json_atomic
+from simgen.dataset.manifest import MANIFEST
+from simgen.dataset.resume import clean_partial, prepare_out, verified_chunks
+from simgen.dataset.writer import write_shard
 from simgen.errors import SimgenError, cli_errors
-from simgen.noise import parse_noise_spec
+from simgen.maps import open_map
+from simgen.noise.spec import parse_noise_spec
 
 
 class _Parser(argparse.ArgumentParser):
@@ -140,108 +136,6 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
     return cfg.validate()
 
 
-def versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {"simgen": __version__, "python": sys.version.split()[0]}
-    for pkg in ("numpy", "pyarrow", "eclipse-sumo", "libsumo", "shapely", "pyproj", "highway-env"):
-        try:
-            out[pkg] = version(pkg)
-        except PackageNotFoundError:
-            pass
-    return out
-
-
-def prepare_out(out: Path, cfg: GeneratorConfig, resume: bool, overwrite: bool) -> dict[str, Any]:
-    """Check --out and return the manifest to continue from (a fresh one if new)."""
-    if out.exists() and not out.is_dir():
-        raise SimgenError(f"--out {out} is a file, not a folder; choose a folder path")
-    if "," in str(out.absolute()):
-        raise SimgenError(
-            f"--out {out} has a comma in its path, which SUMO reads as a list of files; "
-            "choose a folder path without commas"
-        )
-    existing = out / MANIFEST
-    if out.is_dir() and any(out.iterdir()):
-        if not existing.is_file():
-            raise SimgenError(
-                f"--out {out} is not empty and holds no OST-Sim dataset; choose an empty or new folder"
-            )
-        if overwrite:
-            read_manifest(out)  # refuse to delete anything that is not ours
-            for name in (*TABLES, "maps"):
-                shutil.rmtree(out / name, ignore_errors=True)
-            existing.unlink()
-        elif resume:
-            manifest = read_manifest(out)
-            if manifest["config"] != cfg.to_dict():
-                raise SimgenError(
-                    f"the dataset in {out} was made with a different config; rerun with its flags, "
-                    "or use --overwrite or a new --out"
-                )
-            made_by = manifest.get("versions", {}).get("simgen")
-            if made_by != __version__:
-                raise SimgenError(
-                    f"the dataset in {out} was made by simgen {made_by} and this is {__version__}, "
-                    "whose scenes differ; finish it with that version, or use --overwrite or a new --out"
-                )
-            return manifest
-        else:
-            raise SimgenError(
-                f"a dataset already exists in {out}; pass --resume to continue it or --overwrite to replace it"
-            )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise SimgenError(
-            f"cannot write to --out {out} ({exc.strerror}); choose a writable folder"
-        ) from None
-    return {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "config": cfg.to_dict(),
-        "seed": cfg.seed,
-        "n_scenes": cfg.n,
-        "n_chunks": cfg.n_chunks,
-        "versions": versions(),
-        "shards": [],
-        "complete": False,
-    }
-
-
-def verified_chunks(out: Path, manifest: dict[str, Any]) -> set[int]:
-    """Chunks whose files exist and match the manifest; drops the rest from it."""
-    good = []
-    for rec in manifest["shards"]:
-        ok = all(
-            (out / f["path"]).is_file() and sha256(out / f["path"]) == f["sha256"]
-            for f in rec["files"].values()
-        )
-        if ok:
-            good.append(rec)
-    manifest["shards"] = good
-    return {r["chunk"] for r in good}
-
-
-def clean_partial(out: Path, keep: set[int]) -> None:
-    """Remove temporary files and shards that the manifest does not list."""
-    from simgen.dataset import shard_name
-
-    names = {shard_name(c) for c in keep}
-    for table in TABLES:
-        folder = out / table
-        if folder.is_dir():
-            for f in folder.iterdir():
-                if f.name not in names:
-                    f.unlink()
-    # build_map's temporary folders live in maps/ (an interrupted map build leaves one).
-    for f in (*out.glob(".tmp-*"), *(out / "maps").glob(".tmp-*")):
-        shutil.rmtree(f, ignore_errors=True)
-
-
 # -- worker side ----------------------------------------------------------------------
 _map_cache: dict[str, Any] = {}
 
@@ -264,12 +158,10 @@ def produce_chunk(
     ``progress`` receives the chunk index after each scene: a queue (``put``) from a worker
     process, or a callable in-process.
     """
-    from simgen.chunk import load_map_info, run_chunk
-
     cfg = GeneratorConfig.from_dict(cfg_dict)
-    map_dir = Path(out) / "maps" / _map_dir_name(cfg)
+    map_dir = Path(out) / map_dir_of(cfg)
     if str(map_dir) not in _map_cache:
-        _map_cache[str(map_dir)] = load_map_info(map_dir)
+        _map_cache[str(map_dir)] = open_map(map_dir)
     info, buildings = _map_cache[str(map_dir)]
     if progress is None:
         on_scene = None
@@ -283,10 +175,19 @@ def produce_chunk(
     return record
 
 
-def _map_dir_name(cfg: GeneratorConfig) -> str:
-    from simgen.backends.sumo_map import map_name
+def map_dir_of(cfg: GeneratorConfig) -> str:
+    """The map folder of a run, relative to the dataset (recorded in the manifest)."""
+    return f"maps/{map_name(**asdict(cfg.map))}-s{cfg.seed}"
 
-    return f"{map_name(cfg.map)}-s{cfg.seed}"
+
+def make_map(cfg: GeneratorConfig, root: Path) -> Path:
+    """Build the run's map (if not there yet) into dataset folder ``root``; returns its folder."""
+    return build_map(
+        Path(root) / map_dir_of(cfg),
+        cfg.seed,
+        **asdict(cfg.map),
+        buildings=asdict(cfg.buildings),
+    )
 
 
 # -- driver ---------------------------------------------------------------------------
@@ -301,15 +202,11 @@ def generate(
     """Generate (or finish) the dataset ``out``; returns the final manifest."""
     from tqdm import tqdm
 
-    from simgen.backends.sumo_map import build_map
-
-    if cfg.backend != "sumo":
-        raise SimgenError(f"backend {cfg.backend!r} cannot write datasets yet; use --backend sumo")
     out = Path(out)
-    manifest = prepare_out(out, cfg, resume, overwrite)
+    manifest = prepare_out(out, cfg, map_dir_of(cfg), resume, overwrite)
     done = verified_chunks(out, manifest)
     clean_partial(out, done)
-    build_map(cfg.map, cfg.buildings, cfg.seed, out / "maps" / _map_dir_name(cfg))
+    make_map(cfg, out)
     todo = [c for c in range(cfg.n_chunks) if c not in done]
     if todo:  # a resumed dataset whose shards were found bad is incomplete until repaired
         manifest["complete"] = False

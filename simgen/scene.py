@@ -7,7 +7,7 @@ table). Missing values: NaN for floats, False for flags, where the agent is not 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import KW_ONLY, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,6 +48,12 @@ class Scene:
     occlusion: np.ndarray  # (T, N) fraction of the box hidden, NaN outside the field of view
     visible: np.ndarray  # (T, N) bool, in-sight
     extras: dict[str, np.ndarray] = field(default_factory=dict)  # (T, N, ...) optional, e.g. IMU
+    _: KW_ONLY
+    # What counted as in-sight when ``visible`` was decided (simgen.config.CameraConfig).
+    near: float  # m, closer points are not in front
+    far: float  # m, farther agents are never in-sight
+    max_occlusion: float  # an agent more hidden than this is not in-sight
+    map_dir: str | None = None  # the map folder (network, buildings), when read from a dataset
 
     @property
     def n_frames(self) -> int:

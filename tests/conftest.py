@@ -19,6 +19,25 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
+def sumo_backend(net_file: Path, dt: float, duration: float, seed: int, ego: bool = True):
+    """A (not started) SUMO backend with the default traffic of :class:`TrafficConfig`."""
+    from simgen.backends.sumo import SumoBackend
+    from simgen.config import TrafficConfig
+
+    t = TrafficConfig()
+    return SumoBackend(
+        net_file,
+        dt,
+        duration,
+        seed,
+        vehicle_rate=t.vehicle_rate,
+        pedestrian_rate=t.pedestrian_rate,
+        shares={"truck": t.truck_share, "bus": t.bus_share, "bicycle": t.bicycle_share},
+        ego=ego,
+    )
+
+
 # The flags of ``tiny_dataset`` (add ``--out``); 4 scenes in 2 chunks.
 TINY_FLAGS = [
     "--n",

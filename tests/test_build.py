@@ -3,7 +3,8 @@
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
-from simgen.build import _fast_proj, stack_frames, to_latlon
+from simgen.build import stack_frames
+from simgen.geo import _fast_proj, to_latlon
 
 INFOS = {
     "car1": AgentInfo("car1", "vehicle", 4.0, 1.8, 1.5, offset=2.0),

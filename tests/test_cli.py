@@ -253,7 +253,7 @@ def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, t
         (["--backend", "carla"], r"unknown backend 'carla'; use one of: sumo"),
         (
             ["--backend", "highway"],
-            r"backend 'highway' cannot write datasets yet; use --backend sumo",
+            r"unknown backend 'highway'; use one of: sumo",
         ),
         (["--preset", "moon"], r"unknown preset 'moon'; use one of: urban"),
         (["--map", "moon"], r"unknown map 'moon'; use one of: grid"),

@@ -12,9 +12,10 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import leftover_tmp
 
-from simgen.chunk import load_map_info, run_chunk
+from simgen.chunk import run_chunk
 from simgen.dataset import TABLES, Dataset, read_manifest, sha256, write_shard
 from simgen.errors import SimgenError
+from simgen.maps import open_map
 from simgen.scene import Scene
 
 CONTRACT = {
@@ -75,6 +76,7 @@ CONTRACT = {
     ],
 }
 META = ("scene_id", "seed", "backend", "map", "fps", "image_size", "lat0", "lon0")
+THRESHOLDS = ("near", "far", "max_occlusion")  # the camera config's, carried by the scene
 PER_FRAME = ("time", "ego_pose", "extrinsic", "P", "K")
 PER_AGENT = ("agent_id", "agent_type", "size")
 FLOAT32 = ("occlusion",)  # stored as float32 on disk
@@ -86,7 +88,7 @@ def simulated(tiny_dataset) -> dict[int, Scene]:
     ds = Dataset(tiny_dataset)
     cfg = ds.config
     (map_dir,) = (tiny_dataset / "maps").iterdir()
-    info, buildings = load_map_info(map_dir)
+    info, buildings = open_map(map_dir)
     scenes = {}
     for chunk in range(cfg.n_chunks):
         for sc in run_chunk(cfg, chunk, map_dir, info, buildings):
@@ -136,7 +138,10 @@ def assert_scene_equal(orig: Scene, back: Scene) -> None:
     k = np.array([col[a] for a in ids], dtype=np.int64)
     for f in PER_AGENT:
         _eq(getattr(orig, f)[j], getattr(back, f)[k], f)
-    skip = set(META) | set(PER_FRAME) | set(PER_AGENT) | {"noise", "extras"}
+    for f in THRESHOLDS:
+        assert getattr(back, f) == getattr(orig, f), f
+    skip = set(META) | set(PER_FRAME) | set(PER_AGENT) | set(THRESHOLDS)
+    skip |= {"noise", "extras", "map_dir"}
     for field in dataclasses.fields(Scene):
         if field.name in skip:
             continue
@@ -165,6 +170,7 @@ def test_read_back_equals_simulated(tiny_dataset, simulated):
     for k, back in enumerate(ds):
         assert back.scene_id == ds.scene_ids[k]
         assert_scene_equal(simulated[back.scene_id], back)
+        assert Path(back.map_dir) == ds.map_dir and (ds.map_dir / "net.net.xml").is_file()
     assert sum(int(sc.present.sum()) for sc in simulated.values()) == ds.table("tracks").num_rows
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from simgen.errors import SimgenError
-from simgen.imu import (
+from simgen.noise.imu import (
     GRAVITY,
     IMU_COLUMNS,
     MAG_FIELD_ENU,

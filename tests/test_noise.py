@@ -23,17 +23,10 @@ from simgen.noise import (
     draw_scene_noise,
     parse_noise_spec,
 )
-from simgen.noise_models import (
-    Drift,
-    Dropout,
-    GaussMarkov,
-    LowRate,
-    Nlos,
-    Spikes,
-    WhiteGaussian,
-    model_from_spec,
-)
-from simgen.sweep import (
+from simgen.noise.fixes import Dropout, LowRate
+from simgen.noise.models import Drift, GaussMarkov, Nlos, Spikes, WhiteGaussian
+from simgen.noise.registry import model_from_spec
+from simgen.noise.settings import (
     HORIZON,
     SCALE,
     SweepConfig,

@@ -5,16 +5,16 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from simgen import preview, preview_draw, preview_map
+from simgen import preview as preview_cli
 from simgen.dataset import Dataset
-from simgen.errors import SimgenError
 from simgen.generate import main as generate_main
+from simgen.render import panels as preview_draw
+from simgen.render import preview
 
 ROOT = Path(__file__).resolve().parents[1]
 FLAGS = ["--n", "2", "--frames", "20", "--scenes-per-sim", "2", "--warmup", "60", "--quiet"]
@@ -116,7 +116,7 @@ def test_bad_input_in_process(dataset: Path, tmp_path: Path, capsys, argv, words
         out, argv = tmp_path, []
     elif argv == ["--out-not-png"]:
         out, argv = tmp_path / "x.jpg", []
-    assert preview.main([str(dataset), "--out", str(out), *argv]) == 2
+    assert preview_cli.main([str(dataset), "--out", str(out), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("error: ") and words in err, err
 
@@ -170,33 +170,20 @@ def test_fov_polygon_matches_projection(dataset: Path, static_dataset: Path) -> 
         np.testing.assert_array_equal(inside[~near_edge], want[~near_edge])
 
 
-def test_find_map_dir(tmp_path: Path) -> None:
-    maps = tmp_path / "maps"
-    (maps / "grid4x100l2-custom").mkdir(parents=True)
-    (maps / "grid4x100l2-custom" / "net.net.xml").write_text("<net/>")
-    assert preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-custom"
-    (maps / "grid4x100l2-s0").mkdir()
-    (maps / "grid4x100l2-s0" / "net.net.xml").write_text("<net/>")
-    assert preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=0) == maps / "grid4x100l2-s0"
-    with pytest.raises(SimgenError, match="2 folders"):
-        preview_map.find_map_dir(tmp_path, "grid4x100l2", seed=7)
-    with pytest.raises(SimgenError, match="no folder"):
-        preview_map.find_map_dir(tmp_path, "spider5x100l2", seed=0)
-
-
 def test_noise_figure_branch(tmp_path: Path, capsys, monkeypatch) -> None:
     calls = []
-    fake = types.ModuleType("simgen.noise_figure")
-    fake.plot_noise_types = lambda out, seed, dataset: calls.append((out, seed, dataset))
-    monkeypatch.setitem(sys.modules, "simgen.noise_figure", fake)
+    monkeypatch.setattr(
+        preview_cli,
+        "plot_noise_types",
+        lambda out, seed, dataset: calls.append((out, seed, dataset)),
+    )
     out = tmp_path / "noise.png"
-    assert preview.main(["--noise-figure", "--out", str(out)]) == 0
+    assert preview_cli.main(["--noise-figure", "--out", str(out)]) == 0
     assert calls == [(out, 0, None)]
-    monkeypatch.setitem(sys.modules, "simgen.noise_figure", None)  # the module is missing
     capsys.readouterr()
-    assert preview.main(["--noise-figure", "--out", str(out), str(tmp_path)]) == 2
+    assert preview_cli.main(["--noise-figure", "--out", str(tmp_path / "noise.jpg")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "simgen.noise_figure is missing" in err
+    assert err.startswith("error: ") and ".png" in err
 
 
 def test_default_frame_is_the_busiest_nearest_the_middle() -> None:

@@ -15,8 +15,9 @@ import pytest
 
 from simgen import seeds
 from simgen.dataset import Dataset, sha256
+from simgen.dataset.renoise import NOISE_COLUMNS, renoise
 from simgen.noise import PRESETS, is_noise_column
-from simgen.renoise import NOISE_COLUMNS, main, renoise
+from simgen.renoise import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 5

@@ -4,12 +4,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import sumo_backend
 
 from simgen import camera as cam
-from simgen.backends.sumo_map import build_map, map_name
-from simgen.chunk import load_map_info, run_chunk
+from simgen.chunk import run_chunk
 from simgen.config import CameraConfig, GeneratorConfig, TrafficConfig
 from simgen.dataset import Dataset, write_shard
+from simgen.generate import make_map
+from simgen.maps import open_map
 from simgen.noise import NoiseConfig, draw_scene_noise
 
 
@@ -29,8 +31,8 @@ def generated(request, tmp_path_factory):
     """(config, map dir, scenes as simulated, the same scenes read back from disk)."""
     cfg = make_cfg(mode=request.param)
     root = tmp_path_factory.mktemp(f"contract-{request.param}")
-    map_dir = build_map(cfg.map, cfg.buildings, cfg.seed, root / "maps" / map_name(cfg.map))
-    info, buildings = load_map_info(map_dir)
+    map_dir = make_map(cfg, root)
+    info, buildings = open_map(map_dir)
     scenes = run_chunk(cfg, 0, map_dir, info, buildings)
     import json
 
@@ -39,6 +41,7 @@ def generated(request, tmp_path_factory):
         "format": "ost-sim",
         "format_version": 1,
         "config": cfg.to_dict(),
+        "map_dir": str(map_dir.relative_to(root)),
         "shards": [record],
         "complete": True,
     }
@@ -124,12 +127,10 @@ def test_visible_implies_in_front_in_image_near_and_unoccluded(generated):
 
 def test_latlon_matches_sumo_geo_conversion(generated):
     _, map_dir, _, read = generated
-    from simgen.backends.sumo import SumoBackend
-
     s = read[0]
     m = s.present & s.gps_valid
     pts = s.gps[m][:5]
-    backend = SumoBackend(map_dir / "net.net.xml", TrafficConfig(), 0.1, 10.0, seed=1, ego=False)
+    backend = sumo_backend(map_dir / "net.net.xml", 0.1, 10.0, 1, ego=False)
     backend.start()
     try:
         lonlat = np.array([backend.lonlat(float(x), float(y)) for x, y in pts])
@@ -184,7 +185,7 @@ def test_static_camera_does_not_move_and_ego_camera_does(generated):
 
 def test_same_seed_same_scene(generated):
     cfg, map_dir, scenes, _ = generated
-    info, buildings = load_map_info(map_dir)
+    info, buildings = open_map(map_dir)
     again = run_chunk(cfg, 0, map_dir, info, buildings)
     for a, b in zip(scenes, again, strict=True):
         np.testing.assert_array_equal(a.agent_id, b.agent_id)

@@ -1,31 +1,35 @@
 """The SUMO backend: the one-simulation guard, start-up failures, maps and traffic."""
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
+from conftest import sumo_backend
 
-from simgen.backends.sumo import SumoBackend
-from simgen.backends.sumo_map import build_map, load_buildings, map_name
-from simgen.config import BuildingConfig, MapConfig, TrafficConfig
+from simgen.backends.sumo_map import build_map, map_name
+from simgen.config import BuildingConfig, MapConfig
 from simgen.errors import SimgenError
+from simgen.maps import load_buildings
 
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
     cfg = MapConfig()
-    return build_map(cfg, BuildingConfig(), 0, tmp_path_factory.mktemp("map") / map_name(cfg))
+    d = tmp_path_factory.mktemp("map") / map_name(**asdict(cfg))
+    return build_map(d, 0, **asdict(cfg), buildings=asdict(BuildingConfig()))
 
 
 def test_second_simulation_in_one_process_is_refused(grid):
-    first = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    first = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 1)
     first.start()
     try:
-        second = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=2)
+        second = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 2)
         with pytest.raises(SimgenError, match="already running in this process"):
             second.start()
         first.step()  # the first one is untouched
     finally:
         first.close()
-    again = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=2)
+    again = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 2)
     again.start()  # sequential restarts are fine
     again.close()
 
@@ -33,7 +37,7 @@ def test_second_simulation_in_one_process_is_refused(grid):
 def test_an_unreadable_network_is_a_clear_error(tmp_path, grid):
     bad = tmp_path / "broken.net.xml"
     bad.write_text("<net><edge id=")
-    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    backend = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 1)
     backend.net_file = bad
     with pytest.raises(SimgenError, match="broken.net.xml cannot be read"):
         backend.start()
@@ -46,17 +50,17 @@ def test_a_simulator_that_fails_to_start_is_a_clear_error(grid, monkeypatch):
         raise libsumo.TraCIException("Error: cannot open network")
 
     monkeypatch.setattr(libsumo, "start", refuse)
-    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    backend = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 1)
     with pytest.raises(SimgenError, match="SUMO did not start"):
         backend.start()
     monkeypatch.undo()
-    ok = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 30.0, seed=1)
+    ok = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 1)
     ok.start()  # the guard was not left set by the failed start
     ok.close()
 
 
 def test_recording_reports_centres_types_and_the_ego(grid):
-    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 200.0, seed=4)
+    backend = sumo_backend(grid / "net.net.xml", 0.1, 200.0, 4)
     backend.start()
     try:
         backend.warm_up(60.0)
@@ -80,7 +84,7 @@ def test_recorded_rows_are_what_sumo_reports(grid):
 
     import libsumo
 
-    backend = SumoBackend(grid / "net.net.xml", TrafficConfig(), 0.1, 200.0, seed=5)
+    backend = sumo_backend(grid / "net.net.xml", 0.1, 200.0, 5)
     backend.start()
     try:
         backend.warm_up(60.0)
@@ -138,6 +142,6 @@ def test_buildings_stay_off_the_roads(grid):
 @pytest.mark.parametrize("kind", ["spider", "rand"])
 def test_other_network_kinds_build_with_a_geo_reference(tmp_path, kind):
     cfg = MapConfig(kind=kind)
-    d = build_map(cfg, BuildingConfig(), 3, tmp_path / kind)
+    d = build_map(tmp_path / kind, 3, **asdict(cfg), buildings=asdict(BuildingConfig()))
     text = (d / "net.net.xml").read_text()
     assert "+proj=tmerc" in text and "walkingarea" in text

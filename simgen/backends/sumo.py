@@ -17,115 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
-from simgen.backends.sumo_map import _read_net, sumo_home
-from simgen.config import TrafficConfig
+from simgen.backends.sumo_map import sumo_home
+from simgen.backends.sumo_traffic import EGO_SIZE, PED, VTYPES, class_edges, write_trips
 from simgen.errors import SimgenError
 
 EGO = "ego"
 
-# vType id -> (agent type, SUMO vClass, length, width, height, max speed m/s)
-VTYPES = {
-    "car": ("vehicle", "passenger", 4.6, 1.8, 1.5, 16.0),
-    "truck": ("truck", "truck", 8.0, 2.4, 3.4, 13.0),
-    "bus": ("bus", "bus", 12.0, 2.5, 3.2, 12.0),
-    "bicycle": ("bicycle", "bicycle", 1.7, 0.6, 1.7, 5.5),
-}
-PED = ("pedestrian", 0.3, 0.5, 1.72)  # type, length, width, height (m)
-EGO_OFFSET = 2.3  # m, half the ego's length: front bumper -> footprint centre
-# While recording, the ego's route is extended (or a lost ego re-added) every this many
-# steps (0.5 s at 10 fps; SUMO's edges take longer than that to drive).
-EGO_CHECK_EVERY = 5
+EGO_CHECK_EVERY = 5  # steps between checks of the ego's route (0.5 s at 10 fps)
+EGO_OFFSET = EGO_SIZE[0] / 2  # m, front bumper -> footprint centre
 
 _active: str | None = None  # the label of the simulation running in this process
-
-
-def _vtypes_xml() -> str:
-    rows = []
-    for vid, (_, vclass, length, width, height, vmax) in VTYPES.items():
-        rows.append(
-            f'<vType id="{vid}" vClass="{vclass}" length="{length}" width="{width}" '
-            f'height="{height}" maxSpeed="{vmax}" speedDev="0.1"/>'
-        )
-    rows.append(
-        f'<vType id="ped" vClass="pedestrian" length="{PED[1]}" width="{PED[2]}" height="{PED[3]}"/>'
-    )
-    rows.append(
-        '<vType id="egotype" vClass="passenger" length="4.6" width="1.8" height="1.5" maxSpeed="13.9"/>'
-    )
-    return "\n".join(rows)
-
-
-def _class_edges(net_file: Path) -> dict[str, list[str]]:
-    """Normal edges usable by each class, sorted by id (for reproducible draws); parsed
-    once per network file and process."""
-    path = Path(net_file).resolve()
-    key = (str(path), path.stat().st_mtime_ns if path.exists() else 0)
-    if key not in _EDGE_CACHE:
-        _EDGE_CACHE.clear()
-        _EDGE_CACHE[key] = _parse_class_edges(path)
-    return {cls: list(edges) for cls, edges in _EDGE_CACHE[key].items()}
-
-
-_EDGE_CACHE: dict[tuple[str, int], dict[str, list[str]]] = {}
-
-
-def _parse_class_edges(net_file: Path) -> dict[str, list[str]]:
-    net = _read_net(str(net_file))
-    out: dict[str, list[str]] = {
-        c: [] for c in ("passenger", "truck", "bus", "bicycle", "pedestrian")
-    }
-    for edge in sorted(net.getEdges(withInternal=False), key=lambda e: e.getID()):
-        if edge.getFunction() != "":
-            continue
-        for cls in out:
-            if any(lane.allows(cls) for lane in edge.getLanes()):
-                out[cls].append(edge.getID())
-    return out
-
-
-def write_trips(
-    path: Path, net_file: Path, traffic: TrafficConfig, duration: float, rng: np.random.Generator
-) -> None:
-    """Poisson vehicle and person departures over ``duration`` seconds into a route file."""
-    edges = _class_edges(net_file)
-    rows = ["<routes>", _vtypes_xml()]
-    shares = {
-        "truck": traffic.truck_share,
-        "bus": traffic.bus_share,
-        "bicycle": traffic.bicycle_share,
-    }
-    shares["car"] = 1.0 - sum(shares.values())
-    kinds = list(shares)
-    probs = np.array([shares[k] for k in kinds])
-    events = []
-    for who, rate in (("veh", traffic.vehicle_rate), ("ped", traffic.pedestrian_rate)):
-        if rate <= 0:
-            continue
-        n = rng.poisson(rate * duration)
-        for t in np.sort(rng.uniform(0.0, duration, n)):
-            events.append((float(t), who))
-    events.sort()
-    for k, (t, who) in enumerate(events):
-        if who == "veh":
-            kind = kinds[int(rng.choice(len(kinds), p=probs))]
-            pool = edges[VTYPES[kind][1]]
-            if len(pool) < 2:
-                continue
-            a, b = rng.choice(len(pool), 2, replace=False)
-            rows.append(
-                f'<trip id="{kind}{k}" type="{kind}" depart="{t:.2f}" from="{pool[a]}" to="{pool[b]}" '
-                'departLane="best" departSpeed="max"/>'
-            )
-        else:
-            pool = edges["pedestrian"]
-            if len(pool) < 2:
-                continue
-            a, b = rng.choice(len(pool), 2, replace=False)
-            rows.append(
-                f'<person id="ped{k}" type="ped" depart="{t:.2f}"><walk from="{pool[a]}" to="{pool[b]}"/></person>'
-            )
-    rows.append("</routes>")
-    Path(path).write_text("\n".join(rows) + "\n")
 
 
 def _fast_getters(libsumo) -> tuple:
@@ -168,10 +69,10 @@ class SumoBackend:
 
     Args:
         net_file: the SUMO network.
-        traffic: densities and warm-up.
         dt: step length in seconds (one frame).
         duration: seconds of traffic to draw (warm-up included).
         seed: SUMO's seed and the trip generator's.
+        vehicle_rate, pedestrian_rate, shares: the traffic (see :func:`write_trips`).
         ego: add an ego vehicle that drives for the whole run.
         work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
             on close; the system temp folder if None).
@@ -180,16 +81,23 @@ class SumoBackend:
     def __init__(
         self,
         net_file: Path,
-        traffic: TrafficConfig,
         dt: float,
         duration: float,
         seed: int,
+        *,
+        vehicle_rate: float,
+        pedestrian_rate: float,
+        shares: dict[str, float],
         ego: bool = True,
         work_dir: Path | None = None,
     ):
         self.net_file = Path(net_file)
         self.work_dir = work_dir
-        self.traffic = traffic
+        self.traffic = {
+            "vehicle_rate": vehicle_rate,
+            "pedestrian_rate": pedestrian_rate,
+            "shares": dict(shares),
+        }
         self.dt = dt
         self.duration = duration
         self.seed = int(seed)
@@ -199,7 +107,7 @@ class SumoBackend:
         self._codes: dict[str, int] = {}
         self._id_list: list[str] = []
         self._infos: dict[str, AgentInfo] = {}
-        self._ego_edges: list[str] = _class_edges(self.net_file)["passenger"]
+        self._ego_edges: list[str] = class_edges(self.net_file)["passenger"]
         self._ego_route_len = 0
         self._ego_count = 0
         self._steps = 0
@@ -218,7 +126,7 @@ class SumoBackend:
 
         self._tmp = tempfile.TemporaryDirectory(prefix=".tmp-sumo-", dir=self.work_dir)
         trips = Path(self._tmp.name) / "trips.rou.xml"
-        write_trips(trips, self.net_file, self.traffic, self.duration, self.rng)
+        write_trips(trips, self.net_file, self.duration, self.rng, **self.traffic)
         args = [
             "sumo",
             "-n",
@@ -330,8 +238,13 @@ class SumoBackend:
             kind = agent_id.rstrip("0123456789")
             if kind == "ped":
                 typ, length, width, height = PED
-            else:
-                typ, _, length, width, height, _ = VTYPES.get(kind, VTYPES["car"])
+            elif kind in VTYPES:
+                typ, _, length, width, height, _ = VTYPES[kind]
+            else:  # only the trip file's ids can appear; anything else is a bug, not a car
+                raise SimgenError(
+                    f"SUMO reported agent {agent_id!r}, whose id names no known type "
+                    f"(ped, {', '.join(VTYPES)}); the trip file and the backend disagree"
+                )
             info = AgentInfo(agent_id, typ, length, width, height, offset=length / 2)
             self._infos[agent_id] = info
         return info

@@ -19,11 +19,11 @@ import subprocess
 import tempfile
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from simgen.backends.base import Building
-from simgen.config import BuildingConfig, MapConfig
 from simgen.errors import SimgenError
 
 
@@ -43,15 +43,15 @@ def sumo_home() -> Path:
     return home
 
 
-def map_name(cfg: MapConfig) -> str:
-    """A short name for a network config, e.g. ``grid4x100``."""
-    return f"{cfg.kind}{cfg.size}x{cfg.spacing:g}l{cfg.lanes}"
+def map_name(kind: str, size: int, spacing: float, lanes: int, **_: object) -> str:
+    """A short name for a network, e.g. ``grid4x100l2`` (other map options are ignored)."""
+    return f"{kind}{size}x{spacing:g}l{lanes}"
 
 
-def proj_string(cfg: MapConfig) -> str:
+def proj_string(lat0: float, lon0: float) -> str:
+    """Transverse Mercator centred on the geo origin (degrees) of the world frame's (0, 0)."""
     return (
-        f"+proj=tmerc +lat_0={cfg.lat0} +lon_0={cfg.lon0} +k=1 +x_0=0 +y_0=0 "
-        "+ellps=WGS84 +units=m +no_defs"
+        f"+proj=tmerc +lat_0={lat0} +lon_0={lon0} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
     )
 
 
@@ -67,10 +67,10 @@ def _run(cmd: list[str], what: str) -> None:
         raise SimgenError(f"{what} failed: {last}; check the map options (--map, size, spacing)")
 
 
-def _netgenerate_args(cfg: MapConfig, seed: int) -> list[str]:
+def _netgenerate_args(kind: str, size: int, spacing: float, lanes: int, seed: int) -> list[str]:
     common = [
         "--default.lanenumber",
-        str(cfg.lanes),
+        str(lanes),
         "--sidewalks.guess",
         "true",
         "--crossings.guess",
@@ -88,42 +88,58 @@ def _netgenerate_args(cfg: MapConfig, seed: int) -> list[str]:
         "--junctions.corner-detail",
         "5",
     ]
-    if cfg.kind == "grid":
-        kind = ["--grid", "--grid.number", str(cfg.size), "--grid.length", str(cfg.spacing)]
-    elif cfg.kind == "spider":
-        kind = [
+    if kind == "grid":
+        args = ["--grid", "--grid.number", str(size), "--grid.length", str(spacing)]
+    elif kind == "spider":
+        args = [
             "--spider",
             "--spider.arm-number",
-            str(max(cfg.size, 3)),
+            str(max(size, 3)),
             "--spider.circle-number",
             "3",
             "--spider.space-radius",
-            str(cfg.spacing),
+            str(spacing),
             "--spider.omit-center",
             "true",
         ]
-    elif cfg.kind == "rand":
-        kind = [
+    elif kind == "rand":
+        args = [
             "--rand",
             "--rand.iterations",
-            str(10 * cfg.size),
+            str(10 * size),
             "--rand.bidi-probability",
             "1",
             "--rand.min-distance",
-            str(0.6 * cfg.spacing),
+            str(0.6 * spacing),
             "--rand.max-distance",
-            str(1.4 * cfg.spacing),
+            str(1.4 * spacing),
             "--rand.min-angle",
             "60",
             "--rand.grid",
         ]
     else:
-        raise SimgenError(f"unknown map {cfg.kind!r}; use grid, spider or rand")
-    return kind + common
+        raise SimgenError(f"unknown map {kind!r}; use grid, spider or rand")
+    return args + common
 
 
-def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Path) -> Path:
-    """Make the network and buildings into ``out_dir`` (atomically) and return it."""
+def build_map(
+    out_dir: Path,
+    seed: int,
+    *,
+    kind: str,
+    size: int,
+    spacing: float,
+    lanes: int,
+    lat0: float,
+    lon0: float,
+    buildings: dict[str, Any],
+) -> Path:
+    """Make the network and buildings into ``out_dir`` (atomically) and return it.
+
+    ``kind`` (grid | spider | rand), ``size``, ``spacing`` (m), ``lanes`` shape the network
+    (see :class:`simgen.config.MapConfig`), ``lat0``/``lon0`` (degrees) its geo origin;
+    ``buildings`` holds :func:`make_buildings`' keyword arguments.
+    """
     out_dir = Path(out_dir)
     if (out_dir / "map.json").exists():
         return out_dir
@@ -134,7 +150,12 @@ def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Pat
         raw = tmp / "raw.net.xml"
         net = tmp / "net.net.xml"
         _run(
-            [str(home / "bin" / "netgenerate"), *_netgenerate_args(cfg, seed), "-o", str(raw)],
+            [
+                str(home / "bin" / "netgenerate"),
+                *_netgenerate_args(kind, size, spacing, lanes, seed),
+                "-o",
+                str(raw),
+            ],
             "netgenerate",
         )
         _run(
@@ -143,7 +164,7 @@ def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Pat
                 "-s",
                 str(raw),
                 "--proj",
-                proj_string(cfg),
+                proj_string(lat0, lon0),
                 "--offset.disable-normalization",
                 "true",
                 "-o",
@@ -152,13 +173,13 @@ def build_map(cfg: MapConfig, buildings: BuildingConfig, seed: int, out_dir: Pat
             "netconvert",
         )
         raw.unlink()
-        blds = make_buildings(net, buildings, seed)
+        blds = make_buildings(net, seed, **buildings)
         write_polygons(tmp / "buildings.poly.xml", blds)
         meta = {
-            "name": map_name(cfg),
-            "proj": proj_string(cfg),
-            "lat0": cfg.lat0,
-            "lon0": cfg.lon0,
+            "name": map_name(kind, size, spacing, lanes),
+            "proj": proj_string(lat0, lon0),
+            "lat0": lat0,
+            "lon0": lon0,
             "buildings": [
                 {"id": b.id, "height": round(b.height, 3), "shape": np.round(b.shape, 3).tolist()}
                 for b in blds
@@ -178,7 +199,7 @@ def road_lanes(net_file: Path) -> list[tuple[np.ndarray, float, bool]]:
     """Every lane (normal and internal) as (shape (K, 2), width, pedestrian-only)."""
     import sumolib
 
-    net = _read_net(str(net_file))
+    net = read_net(str(net_file))
     lanes = []
     for edge in net.getEdges(withInternal=True):
         for lane in edge.getLanes():
@@ -189,7 +210,7 @@ def road_lanes(net_file: Path) -> list[tuple[np.ndarray, float, bool]]:
 
 
 @lru_cache(maxsize=4)
-def _read_net(path: str):
+def read_net(path: str):
     import sumolib
 
     if not Path(path).is_file():
@@ -205,43 +226,58 @@ def _read_net(path: str):
         ) from None
 
 
-def make_buildings(net_file: Path, cfg: BuildingConfig, seed: int) -> list[Building]:
-    """Cut the free space between roads into lots and extrude them into buildings."""
-    if not cfg.enabled:
+def make_buildings(
+    net_file: Path,
+    seed: int,
+    *,
+    enabled: bool,
+    setback: float,
+    lot: float,
+    gap: float,
+    min_height: float,
+    max_height: float,
+) -> list[Building]:
+    """Cut the free space between roads into lots and extrude them into buildings.
+
+    Lots of ``lot`` metres with ``gap`` metres between them, ``setback`` metres from the
+    nearest lane edge, ``min_height``..``max_height`` metres tall (see
+    :class:`simgen.config.BuildingConfig`).
+    """
+    if not enabled:
         return []
     import shapely
 
-    net = _read_net(str(net_file))
+    net = read_net(str(net_file))
     pieces = []
     for edge in net.getEdges(withInternal=False):
         for lane in edge.getLanes():
             line = shapely.LineString(np.asarray(lane.getShape())[:, :2])
-            pieces.append(line.buffer(lane.getWidth() / 2 + cfg.setback, cap_style="flat"))
+            pieces.append(line.buffer(lane.getWidth() / 2 + setback, cap_style="flat"))
     for node in net.getNodes():
         shape = node.getShape()
         if len(shape) >= 3:
-            pieces.append(shapely.Polygon(np.asarray(shape)[:, :2]).buffer(cfg.setback))
+            pieces.append(shapely.Polygon(np.asarray(shape)[:, :2]).buffer(setback))
     roads = shapely.union_all(pieces)
     (x0, y0), (x1, y1) = net.getBBoxXY()
-    margin = cfg.lot + cfg.setback
+    margin = lot + setback
     area = shapely.box(x0 - margin, y0 - margin, x1 + margin, y1 + margin)
-    area = area.intersection(roads.buffer(2 * cfg.lot))  # no buildings far from any road
+    area = area.intersection(roads.buffer(2 * lot))  # no buildings far from any road
     free = area.difference(roads)
-    step = cfg.lot + cfg.gap
+    step = lot + gap
     xs = np.arange(x0 - margin, x1 + margin, step)
     ys = np.arange(y0 - margin, y1 + margin, step)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    cells = shapely.box(gx.ravel(), gy.ravel(), gx.ravel() + cfg.lot, gy.ravel() + cfg.lot)
+    cells = shapely.box(gx.ravel(), gy.ravel(), gx.ravel() + lot, gy.ravel() + lot)
     lots = shapely.intersection(cells, free)
     rng = np.random.default_rng([seed, 0xB1D])
     out: list[Building] = []
     for geom in lots:
         for poly in getattr(geom, "geoms", [geom]):
-            if poly.geom_type != "Polygon" or poly.area < 0.25 * cfg.lot**2:
+            if poly.geom_type != "Polygon" or poly.area < 0.25 * lot**2:
                 continue
             poly = poly.simplify(0.5)
             coords = np.asarray(poly.exterior.coords)[:-1]
-            height = float(rng.uniform(cfg.min_height, cfg.max_height))
+            height = float(rng.uniform(min_height, max_height))
             out.append(Building(id=f"b{len(out)}", height=height, shape=coords))
     return out
 
@@ -256,11 +292,3 @@ def write_polygons(path: Path, buildings: list[Building]) -> None:
         )
     lines.append("</additional>")
     Path(path).write_text("\n".join(lines) + "\n")
-
-
-def load_buildings(map_dir: Path) -> list[Building]:
-    meta = json.loads((Path(map_dir) / "map.json").read_text())
-    return [
-        Building(b["id"], float(b["height"]), np.asarray(b["shape"], dtype=np.float64))
-        for b in meta["buildings"]
-    ]

@@ -23,7 +23,7 @@ is ``(v[k] - v[k-1]) / dt`` and the yaw rate is the heading increment since the 
 frame over ``dt`` (a delta-angle gyro), both 0 where a neighbour frame is missing. So
 :func:`integrate_imu` reproduces the exact track from the noise-free channels.
 
-Noise per channel group is a list of additive models (:mod:`simgen.noise_models`) in the
+Noise per channel group is a list of additive models (:mod:`simgen.noise.models`) in the
 channel's unit; ``orientation`` errors are small rotation angles (rad) of the fused
 quaternion; ``dropout`` models set ``imu_valid``. Presets below name their sources.
 """
@@ -36,7 +36,9 @@ from typing import Any
 import numpy as np
 
 from simgen.errors import SimgenError
-from simgen.noise_models import AdditiveModel, Dropout, Nlos, NoiseModel, model_from_spec
+from simgen.noise.fixes import Dropout
+from simgen.noise.models import AdditiveModel, Nlos, NoiseModel
+from simgen.noise.registry import model_from_spec
 
 GRAVITY = 9.81  # m/s²
 # Earth's field at Vi-Fi's site (New Brunswick NJ, 40.52 N 74.46 W), WMM2020 rounded:

@@ -1,19 +1,21 @@
 """The README's noise figure: one agent's exact track with each noise type drawn over it.
 
-``python -m simgen.noise_figure --out docs/noise.png [--dataset DIR] [--seed S]``;
-``python -m simgen.preview --noise-figure`` calls :func:`plot_noise_types` too.
+``python -m simgen.preview --noise-figure --out docs/noise.png [DATASET]`` draws it.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from simgen.errors import SimgenError, cli_errors
-from simgen.noise import PRESETS, GpsNoise, NoiseContext
+from simgen.dataset.reader import Dataset
+from simgen.errors import SimgenError
+from simgen.maps import load_buildings
+from simgen.noise.devices import GpsNoise
+from simgen.noise.models import NoiseContext
+from simgen.noise.presets import PRESETS
+from simgen.visibility import BuildingIndex
 
 # (title, device spec) of each panel; parameters in metres and seconds.
 PANELS: tuple[tuple[str, list[dict]], ...] = (
@@ -65,12 +67,8 @@ def walking_track(
 def _dataset_track(dataset: str | Path) -> tuple[np.ndarray, np.ndarray, str, list]:
     """The longest pedestrian track (positions (T, 2) m, times (T,) s) of the first scenes,
     a caption, and the map's buildings (empty if the dataset has none)."""
-    from simgen.backends.sumo_map import load_buildings
-    from simgen.dataset import Dataset
-
     ds = Dataset(dataset)
-    maps = sorted(Path(dataset).glob("maps/*/map.json"))
-    buildings = load_buildings(maps[0].parent) if maps else []
+    buildings = load_buildings(ds.map_dir)
     best: tuple[int, np.ndarray, np.ndarray, str] | None = None
     for k in range(min(len(ds), 4)):
         sc = ds[k]
@@ -110,8 +108,6 @@ def plot_noise_types(out: str | Path, seed: int = 0, dataset: str | Path | None 
     else:
         xy, time, source, buildings = _dataset_track(dataset)
         if buildings:
-            from simgen.visibility import BuildingIndex
-
             index = BuildingIndex(buildings)
             panels.append(("NLOS near buildings (grey)", NLOS_PANEL))
     dt = float(np.median(np.diff(time)))
@@ -163,27 +159,3 @@ def plot_noise_types(out: str | Path, seed: int = 0, dataset: str | Path | None 
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
-
-
-@cli_errors
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m simgen.noise_figure", description=__doc__.splitlines()[0]
-    )
-    p.add_argument(
-        "--out", type=Path, default=Path("docs/noise.png"), help="PNG path (default docs/noise.png)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p.add_argument(
-        "--dataset",
-        type=Path,
-        default=None,
-        help="take the track from this dataset (default: synthetic)",
-    )
-    a = p.parse_args(argv)
-    print(plot_noise_types(a.out, seed=a.seed, dataset=a.dataset))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -218,8 +218,18 @@ def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
     return pa.table(cols, schema=schema)
 
 
-def scene_from_rows(scene_row: dict[str, Any], frames: pa.Table, tracks: pa.Table) -> Scene:
-    """Rebuild a :class:`Scene` from its rows (frames sorted by frame, tracks by frame)."""
+def scene_from_rows(
+    scene_row: dict[str, Any],
+    frames: pa.Table,
+    tracks: pa.Table,
+    *,
+    near: float,
+    far: float,
+    max_occlusion: float,
+    map_dir: str | None = None,
+) -> Scene:
+    """Rebuild a :class:`Scene` from its rows; ``near``, ``far`` and ``max_occlusion`` are
+    the dataset's camera thresholds (the manifest's config), ``map_dir`` its map folder."""
     T = int(scene_row["n_frames"])
     fr = {
         c: frames.column(c).to_numpy() for c in frames.column_names if c not in ("extrinsic", "P")
@@ -282,4 +292,8 @@ def scene_from_rows(scene_row: dict[str, Any], frames: pa.Table, tracks: pa.Tabl
         occlusion=grid(tr["occlusion"].astype(np.float64), nan, np.float64),
         visible=grid(tr["visible"], False, bool),
         extras=extras,
+        near=near,
+        far=far,
+        max_occlusion=max_occlusion,
+        map_dir=map_dir,
     )

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from simgen.preview_map import MapLayers
+from simgen.render.layers import MapLayers
 from simgen.scene import Scene
 
 C_IN, C_OUT, C_ABSENT = "#1b9e77", "#d95f02", "#8c8c8c"  # in-sight, out-of-sight, not present

@@ -20,23 +20,6 @@ class MapLayers:
     buildings: list[tuple[np.ndarray, float]]  # footprint (K, 2), height
 
 
-# -- inputs --------------------------------------------------------------------------
-def find_map_dir(root: Path, map_name: str, seed: int | None) -> Path:
-    """The scene's map folder: ``maps/<map>-s<seed>``, else the one folder named ``<map>*``."""
-    maps = root / "maps"
-    if seed is not None and (maps / f"{map_name}-s{seed}" / "net.net.xml").is_file():
-        return maps / f"{map_name}-s{seed}"
-    found = sorted(p for p in maps.glob(f"{map_name}*") if (p / "net.net.xml").is_file())
-    if len(found) == 1:
-        return found[0]
-    names = ", ".join(p.name for p in found)
-    what = f"{len(found)} folders ({names})" if found else "no folder"
-    raise SimgenError(
-        f"{maps} has {what} for map {map_name!r}; regenerate the dataset with "
-        "`python -m simgen.generate --overwrite` so that it carries its map"
-    )
-
-
 def load_map(map_dir: Path) -> MapLayers:
     """Read ``net.net.xml`` (sumolib) and ``map.json`` (buildings) into drawable layers."""
     import json
@@ -77,6 +60,3 @@ def load_map(map_dir: Path) -> MapLayers:
         (np.asarray(b["shape"], dtype=float), float(b["height"])) for b in meta.get("buildings", [])
     ]
     return MapLayers(drive, walk, marks, buildings)
-
-
-# -- geometry --------------------------------------------------------------------------

@@ -1,0 +1,57 @@
+"""``--noise``: text to a :class:`~simgen.noise.config.NoiseConfig`."""
+
+from __future__ import annotations
+
+import json
+
+from simgen.errors import SimgenError
+from simgen.noise.config import NoiseConfig
+from simgen.noise.presets import DEFAULT_BY_TYPE
+from simgen.noise.settings import parse_setting
+
+
+def parse_noise_spec(text: str, base: NoiseConfig | None = None) -> NoiseConfig:
+    """Parse ``--noise``: a preset for every type, ``KEY=PRESET,...``, JSON or a sweep setting.
+
+    Keys are agent types, ``default`` or ``imu`` (an IMU preset: phone, vehicle, clean).
+    A sweep setting ``sweep:MODE:TYPE:STRENGTH`` adds the sweep's noise to ``base`` (the
+    default config if None). Examples: ``phone``; ``pedestrian=phone,vehicle=rtk,imu=phone``;
+    ``{"by_type": {"pedestrian": [{"type": "white", "sigma": 2}]}, "default": "clean"}``;
+    ``sweep:same:gaussian:0.05``.
+    """
+    text = text.strip()
+    if text.startswith("sweep:"):
+        return parse_setting(text).noise_config(base or NoiseConfig())
+    if text.startswith("{"):
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SimgenError(f"--noise is not valid JSON ({exc.msg}); check the quoting") from None
+        unknown = set(d) - {"by_type", "default", "imu", "sweep"}
+        if unknown:
+            raise SimgenError(
+                f"--noise JSON has unknown key(s) {sorted(unknown)}; use by_type, default, imu"
+            )
+        cfg = NoiseConfig(
+            by_type=d.get("by_type", {}),
+            default=d.get("default", "vehicle-gnss"),
+            imu=d.get("imu"),
+            sweep=d.get("sweep"),
+        )
+    elif "=" in text:
+        by_type, default, imu = dict(DEFAULT_BY_TYPE), "vehicle-gnss", None
+        for item in text.split(","):
+            key, _, value = (s.strip() for s in item.partition("="))
+            if not key or not value:
+                raise SimgenError(f"--noise item {item!r} is not KEY=PRESET")
+            if key == "imu":
+                imu = None if value == "none" else value
+            elif key == "default":
+                default = value
+            else:
+                by_type[key] = value
+        cfg = NoiseConfig(by_type=by_type, default=default, imu=imu)
+    else:
+        cfg = NoiseConfig(by_type={}, default=text)
+    cfg.resolved()  # validate now
+    return cfg

@@ -1,0 +1,1 @@
+"""Drawing scenes and figures: the preview panels, the map layers, the noise figure."""
