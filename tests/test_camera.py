@@ -72,6 +72,7 @@ def test_extrinsics_are_rigid_and_P_is_K_times_Rt():
     )
     ext = cam.extrinsics(pose)
     R = ext[:, :, :3]
+    np.testing.assert_allclose(R, [hand_rotation(*p[3:]) for p in pose], atol=1e-12)
     np.testing.assert_allclose(
         R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
     )
@@ -80,7 +81,12 @@ def test_extrinsics_are_rigid_and_P_is_K_times_Rt():
     np.testing.assert_allclose(
         np.einsum("tij,tj->ti", R, pose[:, :3]) + ext[:, :, 3], 0.0, atol=1e-9
     )
-    np.testing.assert_allclose(cam.projection_matrices(ZED.K, ext), ZED.K @ ext)
+    # P = K [R|t]: with fx, fy, cx, cy written out, row u = fx * row x + cx * row z, etc.
+    fx, fy, cx, cy = 528.4, 527.9, 638.9, 359.3
+    want = np.stack(
+        [fx * ext[:, 0] + cx * ext[:, 2], fy * ext[:, 1] + cy * ext[:, 2], ext[:, 2]], 1
+    )
+    np.testing.assert_allclose(cam.projection_matrices(ZED.K, ext), want, atol=1e-9)
 
 
 def test_box_corners_by_hand():
@@ -125,10 +131,21 @@ def test_box_is_nan_unless_every_corner_is_in_front():
     assert np.isfinite(center[0]).all() and np.isnan(box[0]).all()
     assert np.isnan(center[1]).all() and np.isnan(box[1]).all()
     assert box[2, 0] == pytest.approx(ZED.cx - 528.4 * 1.0 / 10.0)
-    # The grid form gives the same numbers.
+    # The whole car 10..14 m ahead: the same box as worked out in test_box_of_a_car_ahead.
+    np.testing.assert_allclose(
+        box[2],
+        [
+            ZED.cx - 528.4 * 1.0 / 10.0,
+            ZED.cy + 527.9 * 0.1 / 14.0,
+            ZED.cx + 528.4 * 1.0 / 10.0,
+            ZED.cy + 527.9 * 1.6 / 10.0,
+        ],
+    )
+    # The grid form (frames x agents) gives the same NaN pattern and numbers.
     c2, b2, d2 = cam.project_boxes(P, pos[:, None], np.zeros((3, 1)), np.array([[4.0, 2.0, 1.5]]))
-    np.testing.assert_array_equal(np.isnan(b2[:, 0]), np.isnan(box))
+    np.testing.assert_array_equal(np.isnan(b2[:, 0]).all(axis=1), [True, True, False])
     np.testing.assert_allclose(b2[2, 0], box[2])
+    np.testing.assert_allclose(d2[:, 0], [1.0, -5.0, 12.0])
 
 
 def test_mounted_pose_offsets_along_heading():
@@ -146,6 +163,17 @@ def test_unknown_intrinsics_preset_is_a_clear_error():
         cam.get_intrinsics("gopro")
 
 
+def hand_rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Rows: the camera's right, down and forward axes in world coordinates, built from the
+    definitions: forward from yaw and pitch, right horizontal, down = forward x right, then
+    right and down turned by the roll about forward."""
+    f = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
+    r = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+    d = np.cross(f, r)
+    c, s = np.cos(roll), np.sin(roll)
+    return np.stack([c * r + s * d, -s * r + c * d, f])
+
+
 def test_rotations_are_proper_and_match_the_axes_built_by_hand():
     # Rows are the camera's right, down and forward axes; built here from the definitions:
     # forward from yaw and pitch, right horizontal, down = forward x right, then roll.
@@ -153,17 +181,6 @@ def test_rotations_are_proper_and_match_the_axes_built_by_hand():
     yaw, pitch, roll = rng.uniform(-np.pi, np.pi, (3, 50))
     R = cam.rotation_world_to_camera(yaw, pitch, roll)
     for k in range(50):
-        f = np.array(
-            [
-                np.cos(pitch[k]) * np.cos(yaw[k]),
-                np.cos(pitch[k]) * np.sin(yaw[k]),
-                -np.sin(pitch[k]),
-            ]
-        )
-        r = np.array([np.sin(yaw[k]), -np.cos(yaw[k]), 0.0])
-        d = np.cross(f, r)
-        c, s = np.cos(roll[k]), np.sin(roll[k])
-        want = np.stack([c * r + s * d, -s * r + c * d, f])
-        np.testing.assert_allclose(R[k], want, atol=1e-12)
+        np.testing.assert_allclose(R[k], hand_rotation(yaw[k], pitch[k], roll[k]), atol=1e-12)
         np.testing.assert_allclose(R[k] @ R[k].T, np.eye(3), atol=1e-12)
         assert np.linalg.det(R[k]) == pytest.approx(1.0)

@@ -1,5 +1,6 @@
 """The scene contract on real simulated scenes: geometry, noise, visibility, walkability."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +13,19 @@ from simgen.config import CameraConfig, GeneratorConfig, TrafficConfig
 from simgen.dataset import Dataset, write_shard
 from simgen.generate import make_map
 from simgen.maps import open_map
-from simgen.noise import NoiseConfig, draw_scene_noise
+from simgen.noise import NoiseConfig, draw_noise
+
+# A device whose error is known without the noise code: pedestrians and bicycles clean
+# (gps == pos exactly), every other type one constant offset per agent and axis.
+BIAS_SIGMA = 4.0
+KNOWN_NOISE = NoiseConfig(
+    by_type={"pedestrian": "clean", "bicycle": "clean"},
+    default=[{"type": "bias", "sigma": BIAS_SIGMA}],
+)
 
 
-def make_cfg(**camera) -> GeneratorConfig:
+def make_cfg(noise: NoiseConfig | None = None, **camera) -> GeneratorConfig:
+    extra = {} if noise is None else {"noise": noise}
     return GeneratorConfig(
         n=2,
         frames=50,
@@ -23,19 +33,15 @@ def make_cfg(**camera) -> GeneratorConfig:
         # Busier than the default so that every check sees many agents of each kind.
         traffic=TrafficConfig(vehicle_rate=0.4, pedestrian_rate=0.4, warmup=150.0),
         camera=CameraConfig(**camera),
+        **extra,
     ).validate()
 
 
-@pytest.fixture(scope="module", params=["ego", "static"])
-def generated(request, tmp_path_factory):
-    """(config, map dir, scenes as simulated, the same scenes read back from disk)."""
-    cfg = make_cfg(mode=request.param)
-    root = tmp_path_factory.mktemp(f"contract-{request.param}")
+def simulate(cfg: GeneratorConfig, root: Path):
+    """(map dir, scenes as simulated, the same scenes written to ``root`` and read back)."""
     map_dir = make_map(cfg, root)
     info, buildings = open_map(map_dir)
     scenes = run_chunk(cfg, 0, map_dir, info, buildings)
-    import json
-
     record = write_shard(root, 0, scenes)
     manifest = {
         "format": "ost-sim",
@@ -46,7 +52,23 @@ def generated(request, tmp_path_factory):
         "complete": True,
     }
     (root / "manifest.json").write_text(json.dumps(manifest))
-    return cfg, map_dir, scenes, list(Dataset(root))
+    return map_dir, scenes, list(Dataset(root))
+
+
+@pytest.fixture(scope="module", params=["ego", "static"])
+def generated(request, tmp_path_factory):
+    """(config, map dir, scenes as simulated, the same scenes read back from disk)."""
+    cfg = make_cfg(mode=request.param)
+    map_dir, scenes, read = simulate(cfg, tmp_path_factory.mktemp(f"contract-{request.param}"))
+    return cfg, map_dir, scenes, read
+
+
+@pytest.fixture(scope="module")
+def known_noise(tmp_path_factory):
+    """The ego scenes again, with :data:`KNOWN_NOISE`: (config, scenes read back)."""
+    cfg = make_cfg(noise=KNOWN_NOISE, mode="ego")
+    _, _, read = simulate(cfg, tmp_path_factory.mktemp("contract-known-noise"))
+    return cfg, read
 
 
 def test_scenes_have_agents_of_both_kinds_and_some_in_sight(generated):
@@ -94,21 +116,92 @@ def test_reprojection_with_stored_P_reproduces_pixels(generated):
     assert checked_points > 100 and checked_boxes > 100
 
 
+def hand_extrinsic(pose: np.ndarray) -> np.ndarray:
+    """World -> camera [R|t] (T, 3, 4) from the pose, built from the axes' definitions: the
+    rows of R are the camera's right, down and forward axes in world coordinates (forward
+    from yaw and pitch, right horizontal, down = forward x right, both turned by the roll
+    about forward), and t = -R @ C puts the camera centre C at the origin."""
+    out = np.empty((len(pose), 3, 4))
+    for k, (x, y, z, yaw, pitch, roll) in enumerate(pose):
+        f = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), -np.sin(pitch)])
+        r = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
+        d = np.cross(f, r)
+        c, s = np.cos(roll), np.sin(roll)
+        R = np.stack([c * r + s * d, -s * r + c * d, f])
+        out[k, :, :3] = R
+        out[k, :, 3] = -R @ np.array([x, y, z])
+    return out
+
+
 def test_stored_P_is_K_times_extrinsic_from_the_pose(generated):
     _, _, _, read = generated
     for s in read:
-        np.testing.assert_allclose(s.extrinsic, cam.extrinsics(s.ego_pose), atol=1e-9)
-        np.testing.assert_allclose(s.P, s.K @ s.extrinsic, atol=1e-9)
+        np.testing.assert_allclose(s.extrinsic, hand_extrinsic(s.ego_pose), atol=1e-9)
+        fx, fy, cx, cy = s.K[0, 0], s.K[1, 1], s.K[0, 2], s.K[1, 2]
+        np.testing.assert_array_equal(s.K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+        # P = K [R|t] row by row: u-row = fx * x-row + cx * z-row, v-row likewise.
+        E = s.extrinsic
+        want = np.stack([fx * E[:, 0] + cx * E[:, 2], fy * E[:, 1] + cy * E[:, 2], E[:, 2]], 1)
+        np.testing.assert_allclose(s.P, want, atol=1e-9)
 
 
-def test_gps_minus_pos_is_exactly_the_noise_drawn(generated):
-    cfg, _, _, read = generated
+def type_stream(name: str) -> int:
+    """An agent type's generator stream as simgen.noise.draw documents it: the first 8
+    bytes of its name (zero-padded) as a little-endian integer."""
+    return int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
+
+
+def test_gps_minus_pos_is_zero_for_clean_and_the_bias_for_a_bias_device(known_noise):
+    """Truth that needs no noise code: clean devices give gps == pos exactly; a lone ``bias``
+    model gives each agent one offset for the whole scene, the first normal(0, sigma) draws
+    of the model's stream: child 0 of default_rng([scene noise seed, type stream])."""
+    _, read = known_noise
+    clean_rows = biased_agents = 0
+    for s in read:
+        m = s.present
+        assert s.gps_valid[m].all()  # no dropout in either device
+        err = s.gps - s.pos[..., :2]
+        for name in sorted(set(s.agent_type.tolist())):
+            cols = np.flatnonzero(s.agent_type == name)
+            e, here = err[:, cols], m[:, cols]
+            if name in ("pedestrian", "bicycle"):
+                np.testing.assert_array_equal(s.gps[:, cols][here], s.pos[:, cols, :2][here])
+                clean_rows += int(here.sum())
+                continue
+            rng = np.random.default_rng([s.noise["seed"], type_stream(name)]).spawn(1)[0]
+            bias = rng.normal(0.0, BIAS_SIGMA, size=(1, len(cols), 2))
+            want = np.broadcast_to(bias, e.shape)
+            np.testing.assert_allclose(e[here], want[here], rtol=0, atol=1e-9)
+            biased_agents += len(cols)
+        assert np.isnan(s.gps[~m]).all()
+    assert clean_rows > 100 and biased_agents >= 3
+
+
+def test_gps_minus_pos_is_the_recorded_error_under_the_default_presets(generated):
+    """With the default presets (phones at 1 Hz, vehicle receivers at the frame rate),
+    gps - pos equals the drawn error ``NoiseDraw.error`` at every fix epoch (every present
+    frame for full-rate devices) and between fixes holds the nearest fix."""
+    _, _, _, read = generated
+    fixes = 0
     for s in read:
         noise = NoiseConfig.from_resolved({k: v for k, v in s.noise.items() if k != "seed"})
-        gps, _ = draw_scene_noise(s.pos[..., :2], s.agent_type, 1.0 / s.fps, noise, s.noise["seed"])
-        m = s.present
-        np.testing.assert_array_equal(s.gps[m] - s.pos[m, :2], gps[m] - s.pos[m, :2])
-        assert np.abs(s.gps[m] - s.pos[m, :2]).max() > 0  # the default presets are not clean
+        d = draw_noise(
+            s.pos[..., :2], s.agent_type, 1.0 / s.fps, noise, s.noise["seed"],
+            present=s.present, heading=s.heading, time=s.time,
+        )  # fmt: skip
+        fix = s.extras["gps_fix"]
+        np.testing.assert_array_equal(fix, d.extras["gps_fix"])
+        full = s.present & np.isin(s.agent_type, ["pedestrian", "bicycle"], invert=True)[None]
+        assert (fix[full]).all() and not (fix & ~s.present).any()
+        np.testing.assert_allclose((s.gps - s.pos[..., :2])[fix], d.error[fix], rtol=0, atol=1e-9)
+        fixes += int(fix.sum())
+        # A phone between fixes reports one of its fixes (nearest-held), never a new value.
+        for k in np.flatnonzero(np.isin(s.agent_type, ["pedestrian", "bicycle"])):
+            held = s.gps[s.present[:, k], k]
+            at_fix = s.gps[fix[:, k], k]
+            assert (held[:, None] == at_fix[None]).all(axis=2).any(axis=1).all()
+        assert np.abs(s.gps[s.present] - s.pos[s.present, :2]).max() > 0  # not clean
+    assert fixes > 100
 
 
 def test_visible_implies_in_front_in_image_near_and_unoccluded(generated):
@@ -123,6 +216,14 @@ def test_visible_implies_in_front_in_image_near_and_unoccluded(generated):
         assert (s.occlusion[v] <= c.max_occlusion).all()
         assert not (v & ~s.present).any()
         np.testing.assert_array_equal(s.in_front, s.present & (s.depth > c.near))
+        # ... and the converse: every agent meeting all four conditions is in sight.
+        with np.errstate(invalid="ignore"):
+            u, vv = s.center2d[..., 0], s.center2d[..., 1]
+            inside = (u >= 0) & (u < W) & (vv >= 0) & (vv < H)
+            want = s.present & (s.depth > c.near) & inside & (s.depth <= c.far)
+            want &= s.occlusion <= c.max_occlusion
+        np.testing.assert_array_equal(v, want)
+    assert sum(int(s.visible.sum()) for s in scenes) > 0
 
 
 def test_latlon_matches_sumo_geo_conversion(generated):
@@ -172,15 +273,18 @@ def test_pedestrians_lie_on_walkable_lanes(generated):
 
 def test_static_camera_does_not_move_and_ego_camera_does(generated):
     cfg, _, scenes, _ = generated
+    travelled = 0.0
     for s in scenes:
         spread = np.ptp(s.ego_pose[:, :2], axis=0).max()
         if cfg.camera.mode == "static":
             assert spread == 0.0
+            assert (s.ego_pose[:, 2] == cfg.camera.static_height).all()
         else:
-            assert s.ego_pose[0, 2] == pytest.approx(cfg.camera.mount.height)
-            assert spread > 0.0 or np.isclose(
-                s.ego_pose[:, 3].std(), 0
-            )  # parked at a light is fine
+            np.testing.assert_array_equal(s.ego_pose[:, 2], cfg.camera.mount.height)
+            travelled += float(np.linalg.norm(np.diff(s.ego_pose[:, :2], axis=0), axis=1).sum())
+    if cfg.camera.mode == "ego":
+        # A car may wait at a light for a scene, not for the whole simulation (2 x 5 s).
+        assert travelled > 5.0
 
 
 def test_same_seed_same_scene(generated):
