@@ -221,6 +221,49 @@ def test_gps_minus_pos_is_the_drawn_error_and_nan_where_absent():
     assert np.isnan(d.extras["imu_acc_x"][~present]).all()
 
 
+def _stream(name: str) -> int:
+    """An agent type's stream as draw.py documents it: first 8 bytes, little-endian."""
+    return int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
+
+
+def test_a_lone_bias_device_gives_gps_minus_pos_equal_to_its_seeded_offsets():
+    """gps - pos is the bias exactly, at every present frame: one offset per agent and axis,
+    the first normal(0, sigma) draws of child 0 of default_rng([seed, type stream])."""
+    pos, heading, present, types = _scene(T=80, N=6)
+    pos = pos + 3000.0  # far from the origin, where a rounding slip would show
+    cfg = NoiseConfig(by_type={}, default=[{"type": "bias", "sigma": 2.5}])
+    d = draw_noise(pos, types, 0.1, cfg, 123, present=present)
+    for name in sorted(set(types.tolist())):
+        cols = np.flatnonzero(types == name)
+        gen = np.random.default_rng([123, _stream(name)]).spawn(1)[0]
+        bias = gen.normal(0.0, 2.5, size=(1, len(cols), 2))
+        here = present[:, cols]
+        got = (d.gps - pos)[:, cols]
+        np.testing.assert_allclose(got[here], np.broadcast_to(bias, got.shape)[here], atol=1e-9)
+    assert d.gps_valid[present].all() and not d.gps_valid[~present].any()
+    assert np.isnan(d.gps[~present]).all()
+
+
+def test_white_device_fixes_scatter_around_the_exact_track_with_its_sigma():
+    T, N, sigma = 500, 400, 1.5
+    r = rng(21)
+    pos = r.uniform(-500, 500, (1, N, 2)) + np.cumsum(r.normal(0, 0.3, (T, N, 2)), axis=0)
+    types = np.array(["vehicle"] * N, dtype=object)
+    cfg = NoiseConfig(by_type={}, default=[{"type": "white", "sigma": sigma}])
+    e = draw_noise(pos, types, 0.1, cfg, 4).gps - pos  # 400,000 values
+    assert abs(e.mean()) < 4 * sigma / np.sqrt(e.size)
+    assert e.std() == pytest.approx(sigma, rel=0.01)
+    lag1 = (e[1:] * e[:-1]).mean() / e.var()
+    assert abs(lag1) < 0.01  # white: consecutive frames independent (SE ~0.0016)
+
+
+def test_a_clean_device_reports_the_exact_track():
+    pos, heading, present, types = _scene()
+    d = draw_noise(pos, types, 0.1, parse_noise_spec("clean"), 9, present=present)
+    np.testing.assert_array_equal(d.gps[present], pos[present])
+    assert (d.error == 0).all() and d.gps_valid[present].all()
+
+
 def test_seeded_reproducibility_and_stream_independence():
     pos, heading, present, types = _scene()
     cfg = NoiseConfig()
@@ -403,19 +446,28 @@ def test_sweep_noise_config_same_and_cross():
     veh = [m["type"] for m in cross["by_type"]["vehicle"][len(r0["by_type"]["vehicle"]) :]]
     assert ped == ["drift", "dropout"] and veh == ["spike"]
     assert cross["imu"]["gyro"][-1] == {"type": "white", "sigma": 0.1}
-    # The injected draws leave the base realisation alone.
-    pos, heading, present, types = _scene()
+    # The injected draws leave the base realisation alone: with strength 0.1 in gaussian
+    # mode, every device's error is the base error plus white noise of 0.1 * 50 m = 5 m.
+    pos, heading, present, types = _scene(T=400, N=6)
     a = draw_noise(pos, types, 0.1, base, 5, present=present, heading=heading)
     b = draw_noise(
         pos,
         types,
         0.1,
-        SweepSetting("same", "gaussian", 0.0).noise_config(base),
+        SweepSetting("same", "gaussian", 0.1).noise_config(base),
         5,
         present=present,
         heading=heading,
     )
-    np.testing.assert_array_equal(a.gps, b.gps)
+    added = (b.error - a.error)[present]  # (M, 2), M ~ 2,300 rows
+    # A redrawn base would add the difference of two Gauss-Markov draws (3 m, tau 60 s):
+    # an offset that lasts the scene, so consecutive frames of an agent would correlate.
+    assert abs(added.mean()) < 4 * 5.0 / np.sqrt(added.size)
+    assert added.std() == pytest.approx(5.0, rel=0.05)  # SE of sigma ~1.5 %
+    per_agent = (b.error - a.error)[1:] * (b.error - a.error)[:-1]
+    both = present[1:] & present[:-1]
+    assert abs(per_agent[both].mean() / 25.0) < 0.1  # lag-1 autocorrelation ~0 (SE ~0.02)
+    np.testing.assert_array_equal(a.gps_valid, b.gps_valid)  # no validity model injected
 
 
 def test_low_rate_epochs_count_from_the_first_frame():
