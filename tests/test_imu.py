@@ -68,12 +68,21 @@ def test_noise_free_channels_are_consistent():
     np.testing.assert_allclose(
         np.linalg.norm(mag, axis=-1), np.linalg.norm(MAG_FIELD_ENU), rtol=1e-12
     )
-    # |linear acceleration| equals |world acceleration| (a rotation)
-    a_w, rate = kinematics(pos, heading, dt)
+    # |linear acceleration| equals |world acceleration| (a rotation), the world acceleration
+    # by hand: second differences of the positions (central), 0 at the first and last frame.
+    a_w = np.zeros_like(pos)
+    a_w[1:-1] = (pos[2:] - 2 * pos[1:-1] + pos[:-2]) / dt**2
     np.testing.assert_allclose(
         np.linalg.norm(lin[..., :2], axis=-1), np.linalg.norm(a_w, axis=-1), atol=1e-9
     )
-    np.testing.assert_allclose(col(imu, "gyro")[..., 2], rate)
+    # The yaw rate: backward differences of the unwrapped heading, 0 at the first frame.
+    rate = np.zeros_like(heading)
+    rate[1:] = np.diff(np.unwrap(heading, axis=0), axis=0) / dt
+    np.testing.assert_allclose(col(imu, "gyro")[..., 2], rate, atol=1e-9)
+    # kinematics gives the same two (the IMU's own finite differences).
+    a_k, rate_k = kinematics(pos, heading, dt)
+    np.testing.assert_allclose(a_k, a_w, atol=1e-9)
+    np.testing.assert_allclose(rate_k, rate, atol=1e-9)
     # the OST loader's order: GRAV, LINEAR, Quaternion, MAG, GYRO, ACCEL
     names = [IMU_COLUMNS[i] for i in OST_ORDER]
     assert names[:3] == ["imu_grav_x", "imu_grav_y", "imu_grav_z"] and names[-1] == "imu_acc_z"

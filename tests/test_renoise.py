@@ -22,6 +22,11 @@ from simgen.renoise import main
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 5
 NOISE = "pedestrian=phone-urban,bicycle=phone,imu=phone"
+# The tracks table's columns as design.md names them, in order.
+CORE_TRACK_COLUMNS = (
+    "scene_id frame agent_id agent_type length width height x y z heading gps_x gps_y "
+    "gps_valid lat lon u v x1 y1 x2 y2 depth in_fov occlusion visible"
+).split()
 KEYS = {
     "scenes": ["scene_id"],
     "frames": ["scene_id", "frame"],
@@ -94,7 +99,7 @@ def changed_columns(a_root: Path, b_root: Path) -> dict[str, set[str]]:
 
 def test_source_has_the_noise_extras(source):
     names = pq.read_schema(next((source / "tracks").glob("*.parquet"))).names
-    assert names[:26] == pq.read_schema(next((source / "tracks").glob("*.parquet"))).names[:26]
+    assert names[:26] == CORE_TRACK_COLUMNS  # the data contract first, then the extras
     assert {
         "gps_fix",
         "gps_interp_x",

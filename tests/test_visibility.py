@@ -37,18 +37,17 @@ def test_side_by_side_agents_do_not_hide_each_other():
 
 
 def test_partial_overlap_counts_sample_columns():
-    # The far agent is shifted so that only its right-most third of samples... computed:
-    # the near box covers u in [cx - fx*0.25/9.75, cx + fx*0.25/9.75] (near face at 9.75 m).
+    # Worked out by hand (fx cancels; u below is (u - cx) / fx). The near agent's box spans
+    # u in +-0.25 / 9.75 = +-0.02564 (its near face). The far agent, 0.62 m to the right,
+    # spans u from 0.37 / 20.25 = 0.01827 to 0.87 / 19.75 = 0.04405; its sample columns at
+    # 1/6, 3/6, 5/6 of the box sit at u = 0.02257, 0.03116, 0.03975: only the first lies
+    # within the near box. Rows: the far box's v range (roof 0.1 m above the camera at
+    # 19.75 m to the ground at 19.75 m) lies inside the near one's, so all 3 rows are
+    # covered. Occlusion = 1 column x 3 rows / 9.
     box, depth, every, ext = setup([[10.0, 0.0, 0.0], [20.0, -0.62, 0.0]])
     occ = occlusion(box, depth, every, every, ZED.K, ext, None)
-    far_box = box[0, 1]
-    near_box = box[0, 0]
-    cols = far_box[0] + np.array([1, 3, 5]) / 6 * (far_box[2] - far_box[0])
-    expected_cols = ((cols >= near_box[0]) & (cols <= near_box[2])).sum()
-    rows = far_box[1] + np.array([1, 3, 5]) / 6 * (far_box[3] - far_box[1])
-    expected_rows = ((rows >= near_box[1]) & (rows <= near_box[3])).sum()
-    assert 0 < expected_cols < 3  # the set-up really is partial
-    assert occ[0, 1] == pytest.approx(expected_cols * expected_rows / 9)
+    assert occ[0, 0] == 0.0
+    assert occ[0, 1] == pytest.approx(1 / 3)
 
 
 def test_building_between_camera_and_agent_hides_it():
@@ -86,6 +85,18 @@ def test_fans_of_rays_agree_with_one_segment_at_a_time():
     got = index.blocked_fans(start, ends)
     want = np.stack([index.blocked(start, ends[j]) for j in range(3)])
     np.testing.assert_array_equal(got, want)
+    # Independent truth for segments that start and end outside every footprint (where an
+    # agent and a camera stand): blocked exactly when the segment crosses a footprint.
+    import shapely
+
+    union = shapely.union_all([shapely.Polygon(w.shape) for w in walls])
+    for j in range(3):
+        seg = shapely.linestrings(np.stack([start, ends[j]], axis=1))
+        outside = ~shapely.intersects(union, shapely.points(start))
+        outside &= ~shapely.intersects(union, shapely.points(ends[j]))
+        crosses = shapely.intersects(union, seg)
+        np.testing.assert_array_equal(got[j][outside], crosses[outside])
+        assert 0 < crosses[outside].sum() < outside.sum()
     assert 0 < want.mean() < 0.5  # the set-up has both outcomes
     assert BuildingIndex([]).blocked_fans(start, ends).shape == (3, 300)
     assert not BuildingIndex([]).blocked_fans(start, ends).any()
