@@ -7,50 +7,151 @@ Layout of a dataset folder::
     frames/part-00000.parquet     one row per scene x frame
     tracks/part-00000.parquet     one row per scene x frame x present agent
     maps/<name>/                  the SUMO network, buildings (poly + JSON)
+    windows/<key>.parquet         window indexes (:mod:`simgen.window_index`), made on demand
 
 One shard (one file per table) holds one chunk of scenes. Any Parquet reader reads
 ``tracks/*.parquet`` as one table; :class:`Dataset` checks each file against the manifest's
 checksum the first time it reads it.
+
+Random access: a shard is decoded once into numpy columns with each scene's row range
+(rows of a scene are contiguous), and kept in a small least-recently-used cache bounded
+by bytes, so a scene costs the same in shuffled order as in order once its shard is in.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections import OrderedDict
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from simgen.config import GeneratorConfig
 from simgen.dataset.files import sha256
 from simgen.dataset.manifest import read_manifest
-from simgen.dataset.schemas import SCHEMAS, TABLES, scene_from_rows
+from simgen.dataset.schemas import (
+    SCHEMAS,
+    TABLES,
+    RowGrid,
+    Strings,
+    scene_from_columns,
+    table_columns,
+)
 from simgen.errors import SimgenError
 from simgen.scene import Scene
+
+DEFAULT_CACHE_BYTES = 1 << 30  # decoded shards kept in memory (a 100-scene shard is ~100 MB)
+_STRINGS = ["agent_id", "agent_type"]  # read as dictionaries: 5x faster than plain strings
+
+
+@dataclass
+class SceneRows:
+    """One scene's rows as read-only numpy views into a cached shard (copy before changing).
+
+    ``frames`` (T rows, frame order) and ``tracks`` (R rows, frame-major) hold the tables'
+    columns (:func:`~simgen.dataset.schemas.table_columns`); ``grid`` places the track rows
+    on the scene's ``(T, N)`` grids, its agent columns being ``agent_id``'s sorted order as in
+    :class:`Scene`.
+    """
+
+    meta: dict[str, Any]  # the scene's row of the scenes table
+    frames: dict[str, Any]
+    tracks: dict[str, Any]
+    grid: RowGrid
+
+    @property
+    def agent_id(self) -> np.ndarray:
+        """(N,) agent ids in agent-column order."""
+        ids = self.tracks["agent_id"]
+        return ids.values[self.grid.keys]
+
+    @property
+    def agent_type(self) -> np.ndarray:
+        """(N,) agent types in agent-column order."""
+        kinds = self.tracks["agent_type"]
+        return kinds.values[kinds.codes[self.grid.first]]
+
+
+class _Shard:
+    """One shard decoded to numpy columns, with each scene's row ranges."""
+
+    def __init__(self, tables: dict[str, pa.Table]):
+        self.cols = {name: table_columns(t) for name, t in tables.items()}
+        self.meta = {r["scene_id"]: r for r in tables["scenes"].to_pylist()}
+        self.ranges: dict[str, dict[int, tuple[int, int]]] = {}
+        for name in ("frames", "tracks"):
+            cols = self.cols[name]
+            sid = cols["scene_id"]
+            if len(sid) > 1 and not (np.all(sid[1:] >= sid[:-1])):
+                # Not written by simgen (its rows come in scene then frame order): sort once.
+                order = np.lexsort((cols["frame"], sid))
+                self.cols[name] = cols = {c: v[order] for c, v in cols.items()}
+                sid = cols["scene_id"]
+            ids, lo = np.unique(sid, return_index=True)
+            hi = np.append(lo[1:], len(sid))
+            self.ranges[name] = {
+                int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)
+            }
+        self._rows: dict[int, SceneRows] = {}
+        self.nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
+
+    def rows(self, scene_id: int) -> SceneRows:
+        if scene_id not in self._rows:
+            f0, f1 = self.ranges["frames"].get(scene_id, (0, 0))
+            t0, t1 = self.ranges["tracks"].get(scene_id, (0, 0))
+            frames = {c: v[f0:f1] for c, v in self.cols["frames"].items()}
+            tracks = {c: v[t0:t1] for c, v in self.cols["tracks"].items()}
+            meta = self.meta[scene_id]
+            grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
+            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid)
+        return self._rows[scene_id]
+
+
+def _nbytes(v: Any) -> int:
+    if isinstance(v, Strings):
+        return v.codes.nbytes + sum(len(s) + 50 for s in v.values)  # ~ a Python str's size
+    return v.nbytes
 
 
 class Dataset:
     """Read a generated dataset back as :class:`Scene` objects.
 
-    ``Dataset(path)[k]`` is the scene with index ``k`` in manifest order; files are checked
+    ``Dataset(path)[k]`` is the scene with index ``k`` in manifest order, ``ds.scene(sid)``
+    the scene with that id and ``ds.scenes(sids)`` a batch of them. Files are checked
     against the manifest's checksums the first time they are read (``verify=True``).
+    Decoded shards are kept in a least-recently-used cache of at most ``cache_bytes``
+    bytes (default 1 GiB; the most recent shard is kept even if it alone is larger).
     """
 
-    def __init__(self, root: str | os.PathLike, verify: bool = True):
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        verify: bool = True,
+        cache_bytes: int = DEFAULT_CACHE_BYTES,
+    ):
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.verify = verify
+        self.cache_bytes = int(cache_bytes)
         self._where: dict[int, dict[str, Any]] = {}
-        for rec in sorted(self.manifest["shards"], key=lambda r: r["chunk"]):
+        for rec in self.shards:
             for sid in rec["scene_ids"]:
                 self._where[sid] = rec
         self.scene_ids = sorted(self._where)
         self._checked: set[str] = set()
         camera = self.manifest["config"]["camera"]
         self._camera = (camera["near"], camera["far"], camera["max_occlusion"])
-        self._cache: tuple[int, dict[str, pa.Table]] | None = None
+        self._cache: OrderedDict[int, _Shard] = OrderedDict()
+
+    @property
+    def shards(self) -> list[dict[str, Any]]:
+        """The manifest's shard records in chunk order."""
+        return sorted(self.manifest["shards"], key=lambda r: r["chunk"])
 
     @property
     def config(self) -> GeneratorConfig:
@@ -72,6 +173,11 @@ class Dataset:
     def complete(self) -> bool:
         return bool(self.manifest.get("complete"))
 
+    @property
+    def cached_bytes(self) -> int:
+        """Bytes of decoded shards held in the cache now."""
+        return sum(s.nbytes for s in self._cache.values())
+
     def __len__(self) -> int:
         return len(self.scene_ids)
 
@@ -79,7 +185,13 @@ class Dataset:
         for k in range(len(self)):
             yield self[k]
 
-    def _read(self, rel: str, expected: dict[str, Any]) -> pa.Table:
+    def _read(
+        self,
+        rel: str,
+        expected: dict[str, Any],
+        columns: list[str] | None = None,
+        as_dictionary: bool = False,
+    ) -> pa.Table:
         path = self.root / rel
         if not path.is_file():
             raise SimgenError(
@@ -93,7 +205,10 @@ class Dataset:
                 )
             self._checked.add(rel)
         try:
-            table = pq.read_table(path)
+            names = pq.read_schema(path).names if as_dictionary else []
+            table = pq.read_table(
+                path, columns=columns, read_dictionary=[c for c in _STRINGS if c in names]
+            )
         except (pa.ArrowInvalid, OSError) as exc:
             raise SimgenError(
                 f"shard {path} cannot be read ({str(exc).splitlines()[0]}); rerun the generator with --resume to rebuild it"
@@ -104,47 +219,84 @@ class Dataset:
             )
         return table
 
-    def shard_tables(self, rec: dict[str, Any]) -> dict[str, pa.Table]:
-        if self._cache is not None and self._cache[0] == rec["chunk"]:
-            return self._cache[1]
-        tables = {
-            name: self._read(rec["files"][name]["path"], rec["files"][name]) for name in TABLES
+    def shard_tables(
+        self,
+        rec: dict[str, Any],
+        columns: dict[str, list[str]] | None = None,
+        as_dictionary: bool = False,
+    ) -> dict[str, pa.Table]:
+        """One shard's three tables as Arrow tables (not cached); ``columns`` picks columns
+        per table (all of a table not named there); ``as_dictionary`` reads ``agent_id`` and
+        ``agent_type`` as dictionary arrays (faster to decode, other types than on disk)."""
+        columns = columns or {}
+        return {
+            name: self._read(
+                rec["files"][name]["path"], rec["files"][name], columns.get(name), as_dictionary
+            )
+            for name in TABLES
         }
-        self._cache = (rec["chunk"], tables)
-        return tables
+
+    def _shard(self, rec: dict[str, Any]) -> _Shard:
+        chunk = rec["chunk"]
+        if chunk in self._cache:
+            self._cache.move_to_end(chunk)
+            return self._cache[chunk]
+        shard = _Shard(self.shard_tables(rec, as_dictionary=True))
+        self._cache[chunk] = shard
+        total = self.cached_bytes
+        while total > self.cache_bytes and len(self._cache) > 1:
+            total -= self._cache.popitem(last=False)[1].nbytes
+        return shard
+
+    def _record(self, scene_id: int) -> dict[str, Any]:
+        if scene_id not in self._where:
+            raise SimgenError(f"scene {scene_id} is not in {self.root} (it has {len(self)} scenes)")
+        return self._where[scene_id]
+
+    def scene_rows(self, scene_id: int) -> SceneRows:
+        """The rows of scene ``scene_id`` as numpy views (fast; what windows are cut from)."""
+        return self._shard(self._record(scene_id)).rows(scene_id)
 
     def scene(self, scene_id: int) -> Scene:
         """The scene with this ``scene_id``."""
-        if scene_id not in self._where:
-            raise SimgenError(f"scene {scene_id} is not in {self.root} (it has {len(self)} scenes)")
-        import pyarrow.compute as pc
-
-        tables = self.shard_tables(self._where[scene_id])
-        pick = {
-            name: tables[name].filter(pc.equal(tables[name]["scene_id"], scene_id))
-            for name in TABLES
-        }
-        row = pick["scenes"].to_pylist()[0]
+        rows = self.scene_rows(scene_id)
         near, far, max_occlusion = self._camera
-        return scene_from_rows(
-            row,
-            pick["frames"],
-            pick["tracks"],
+        return scene_from_columns(
+            rows.meta,
+            rows.frames,
+            rows.tracks,
             near=near,
             far=far,
             max_occlusion=max_occlusion,
             map_dir=str(self.map_dir),
         )
 
+    def scenes(self, scene_ids: Iterable[int]) -> list[Scene]:
+        """The scenes with these ids, in the order given (read shard by shard)."""
+        ids = [int(s) for s in scene_ids]
+        for sid in ids:
+            self._record(sid)
+        by_shard = sorted(range(len(ids)), key=lambda k: (self._where[ids[k]]["chunk"], k))
+        out: list[Scene | None] = [None] * len(ids)
+        for k in by_shard:
+            out[k] = self.scene(ids[k])
+        return out  # type: ignore[return-value]
+
     def __getitem__(self, k: int) -> Scene:
         if not -len(self) <= k < len(self):
             raise IndexError(f"scene index {k} out of range for {len(self)} scenes")
         return self.scene(self.scene_ids[k])
 
-    def table(self, name: str) -> pa.Table:
-        """One whole table (all shards) as a pyarrow Table."""
+    def table(self, name: str, columns: list[str] | None = None) -> pa.Table:
+        """One whole table (all shards) as a pyarrow Table, optionally only ``columns``."""
         if name not in TABLES:
             raise SimgenError(f"unknown table {name!r}; use one of: {', '.join(TABLES)}")
-        recs = sorted(self.manifest["shards"], key=lambda r: r["chunk"])
-        parts = [self._read(r["files"][name]["path"], r["files"][name]) for r in recs]
-        return pa.concat_tables(parts) if parts else SCHEMAS[name].empty_table()
+        parts = [
+            self._read(r["files"][name]["path"], r["files"][name], columns) for r in self.shards
+        ]
+        if not parts:
+            schema = SCHEMAS[name]
+            return (
+                schema if columns is None else pa.schema([schema.field(c) for c in columns])
+            ).empty_table()
+        return pa.concat_tables(parts)

@@ -2,8 +2,9 @@
 
 ``SCHEMAS`` is the on-disk contract (column names and Arrow types) that other tools read.
 :func:`scene_columns` turns a :class:`~simgen.scene.Scene` into the columns of its rows,
-:func:`columns_table` makes one Arrow table of the columns of several scenes, and
-:func:`scene_from_rows` rebuilds a scene from its rows.
+:func:`columns_table` makes one Arrow table of the columns of several scenes; back the other way,
+:func:`table_columns` decodes a table to numpy columns, :class:`RowGrid` places a scene's rows on
+its ``(T, N)`` grids and :func:`scene_from_columns` rebuilds the scene.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from simgen import grid
 from simgen.errors import SimgenError
@@ -96,14 +98,18 @@ SCHEMAS: dict[str, pa.Schema] = {
 
 
 # -- scene <-> tables ----------------------------------------------------------------
-class _Strings:
+class Strings:
     """A string column as a dictionary and int32 codes into it (no per-row Python strings)."""
 
-    def __init__(self, values: list[str], codes: np.ndarray):
-        self.values, self.codes = values, codes
+    def __init__(self, values: list[str] | np.ndarray, codes: np.ndarray):
+        self.values, self.codes = values, codes  # (V,) strings, (R,) int codes into them
+
+    def __getitem__(self, rows: slice | np.ndarray) -> Strings:
+        """The same strings for a subset of the rows."""
+        return Strings(self.values, self.codes[rows])
 
     @staticmethod
-    def concat(parts: list[_Strings]) -> pa.Array:
+    def concat(parts: list[Strings]) -> pa.Array:
         offsets = np.cumsum([0] + [len(p.values) for p in parts[:-1]])
         codes = np.concatenate([p.codes + o for p, o in zip(parts, offsets, strict=True)])
         values = pa.array([v for p in parts for v in p.values], type=pa.string())
@@ -154,8 +160,8 @@ def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
     tracks: dict[str, Any] = {
         "scene_id": np.full(len(t), sc.scene_id, dtype=np.int64),
         "frame": t.astype(np.int32),
-        "agent_id": _Strings([str(v) for v in sc.agent_id], codes),
-        "agent_type": _Strings([str(v) for v in sc.agent_type], codes),
+        "agent_id": Strings([str(v) for v in sc.agent_id], codes),
+        "agent_type": Strings([str(v) for v in sc.agent_type], codes),
         "length": size[:, 0],
         "width": size[:, 1],
         "height": size[:, 2],
@@ -204,8 +210,8 @@ def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
     cols: dict[str, Any] = {}
     for field in schema:
         values = [p[field.name] for p in parts]
-        if isinstance(values[0], _Strings):
-            cols[field.name] = _Strings.concat(values)
+        if isinstance(values[0], Strings):
+            cols[field.name] = Strings.concat(values)
         elif isinstance(values[0], list):
             cols[field.name] = [v for part in values for v in part]
         elif pa.types.is_fixed_size_list(field.type):
@@ -218,48 +224,104 @@ def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
     return pa.table(cols, schema=schema)
 
 
-def scene_from_rows(
+class RowGrid:
+    """Where one scene's rows lie on its dense ``(T, N)`` grids: row ``r`` is frame ``t[r]``
+    of agent column ``i[r]``; agent columns are the sorted distinct agent keys of the rows.
+
+    The one conversion from present rows to grids, used by the reader, the window cut and
+    renoise alike.
+    """
+
+    def __init__(self, frame: np.ndarray, agent: np.ndarray, n_frames: int):
+        """``frame`` (R,) frame of each row, ``agent`` (R,) any sortable agent key."""
+        self.keys, inv = np.unique(agent, return_inverse=True)  # (N,) sorted agent keys
+        self.t = np.asarray(frame, dtype=np.int64)  # (R,)
+        self.i = inv.reshape(-1).astype(np.int64)  # (R,)
+        self.shape = (int(n_frames), len(self.keys))
+        self.flat = self.t * self.shape[1] + self.i  # (R,) flat grid index
+        first = np.zeros(len(self.keys), dtype=np.int64)
+        first[self.i[::-1]] = np.arange(len(self.i))[::-1]
+        self.first = first  # (N,) each agent's first row
+
+    def grid(self, values: np.ndarray, fill: Any, dtype: Any = None) -> np.ndarray:
+        """A ``(T, N, ...)`` grid of ``fill`` holding ``values`` (R, ...) at the rows' cells."""
+        values = np.asarray(values)
+        T, N = self.shape
+        out = np.full((T * N,) + values.shape[1:], fill, dtype=dtype or values.dtype)
+        out[self.flat] = values
+        return out.reshape((T, N) + values.shape[1:])
+
+    def present(self) -> np.ndarray:
+        """(T, N) bool: where an agent has a row."""
+        return self.grid(np.ones(len(self.t), dtype=bool), False)
+
+
+def decode_strings(col: pa.ChunkedArray | pa.Array) -> Strings:
+    """A string column as :class:`Strings` whose values are sorted, so that the codes order
+    as the strings do (``np.unique`` on the codes gives the strings' sorted order)."""
+    if isinstance(col, pa.ChunkedArray):
+        if pa.types.is_dictionary(col.type):
+            col = col.unify_dictionaries()
+        col = col.combine_chunks()
+    if not pa.types.is_dictionary(col.type):
+        col = pc.dictionary_encode(col)
+    values = col.dictionary.to_numpy(zero_copy_only=False).astype(object)
+    order = np.argsort(values, kind="stable")
+    rank = np.empty(len(order), dtype=np.int32)
+    rank[order] = np.arange(len(order), dtype=np.int32)
+    return Strings(values[order], rank[col.indices.to_numpy(zero_copy_only=False)])
+
+
+def table_columns(table: pa.Table) -> dict[str, Any]:
+    """A table's columns as numpy: fixed-size lists as (R, k) arrays, strings as
+    :class:`Strings`, the rest as (R,) arrays."""
+    out: dict[str, Any] = {}
+    for field, col in zip(table.schema, table.columns, strict=True):
+        if pa.types.is_string(field.type) or pa.types.is_dictionary(field.type):
+            out[field.name] = decode_strings(col)
+        elif pa.types.is_fixed_size_list(field.type):
+            flat = pc.list_flatten(col).to_numpy()
+            out[field.name] = flat.reshape(-1, field.type.list_size)
+        else:
+            out[field.name] = col.to_numpy()
+    return out
+
+
+EGO_POSE = ("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")
+
+
+def scene_from_columns(
     scene_row: dict[str, Any],
-    frames: pa.Table,
-    tracks: pa.Table,
+    frames: dict[str, Any],
+    tracks: dict[str, Any],
     *,
     near: float,
     far: float,
     max_occlusion: float,
     map_dir: str | None = None,
 ) -> Scene:
-    """Rebuild a :class:`Scene` from its rows; ``near``, ``far`` and ``max_occlusion`` are
-    the dataset's camera thresholds (the manifest's config), ``map_dir`` its map folder."""
+    """Rebuild a :class:`Scene` from one scene's columns (:func:`table_columns` of its rows,
+    or slices of a shard's); ``near``, ``far`` and ``max_occlusion`` are the dataset's camera
+    thresholds (the manifest's config), ``map_dir`` its map folder. Every array is new."""
     T = int(scene_row["n_frames"])
-    fr = {
-        c: frames.column(c).to_numpy() for c in frames.column_names if c not in ("extrinsic", "P")
-    }
-    order = np.argsort(fr["frame"])
-    ext = np.asarray(frames.column("extrinsic").combine_chunks().flatten()).reshape(-1, 3, 4)[order]
-    P = np.asarray(frames.column("P").combine_chunks().flatten()).reshape(-1, 3, 4)[order]
-    ego_pose = np.stack(
-        [fr[k][order] for k in ("ego_x", "ego_y", "ego_z", "ego_yaw", "ego_pitch", "ego_roll")],
-        axis=1,
-    )
-    tr = {c: tracks.column(c).to_numpy(zero_copy_only=False) for c in tracks.column_names}
-    ids, inv = np.unique(tr["agent_id"].astype(object), return_inverse=True)
-    N = len(ids)
-    t = tr["frame"].astype(np.int64)
+    order = np.argsort(frames["frame"])
+    ext = frames["extrinsic"].reshape(-1, 3, 4)[order]
+    P = frames["P"].reshape(-1, 3, 4)[order]
+    ego_pose = np.stack([frames[k][order] for k in EGO_POSE], axis=1)
+    ids, kinds = tracks["agent_id"], tracks["agent_type"]
+    rows = RowGrid(tracks["frame"], ids.codes, T)
+    first = rows.first
+    tr = {c: v for c, v in tracks.items() if c not in ("agent_id", "agent_type")}
+    grid, nan = rows.grid, np.nan
 
-    def grid(values: np.ndarray, fill: Any, dtype: Any) -> np.ndarray:
-        out = np.full((T, N) + values.shape[1:], fill, dtype=dtype)
-        out[t, inv] = values
-        return out
+    def stack(*names: str) -> np.ndarray:
+        return np.stack([tr[c] for c in names], axis=1)
 
-    first = np.zeros(N, dtype=np.int64)
-    first[inv[::-1]] = np.arange(len(inv))[::-1]
-    nan = np.nan
-    present = grid(np.ones(len(t), dtype=bool), False, bool)
-    pos = grid(np.stack([tr["x"], tr["y"], tr["z"]], axis=1), nan, np.float64)
     extras = {}
-    for c in tracks.column_names:
+    for c, v in tr.items():
         if c not in SCHEMAS["tracks"].names:
-            extras[c] = grid(tr[c], nan if tr[c].dtype.kind == "f" else 0, tr[c].dtype)
+            v = v.values[v.codes] if isinstance(v, Strings) else v
+            extras[c] = grid(v, nan if v.dtype.kind == "f" else 0, v.dtype)
     return Scene(
         scene_id=int(scene_row["scene_id"]),
         seed=int(scene_row["seed"]),
@@ -271,27 +333,49 @@ def scene_from_rows(
         lat0=float(scene_row["lat0"]),
         lon0=float(scene_row["lon0"]),
         noise=json.loads(scene_row["noise"]),
-        time=fr["time"][order],
+        time=frames["time"][order],
         ego_pose=ego_pose,
         extrinsic=ext,
         P=P,
-        agent_id=ids.astype(object),
-        agent_type=tr["agent_type"].astype(object)[first],
+        agent_id=ids.values[rows.keys].astype(object),
+        agent_type=kinds.values[kinds.codes[first]].astype(object),
         size=np.stack([tr["length"][first], tr["width"][first], tr["height"][first]], axis=1),
-        pos=pos,
+        pos=grid(stack("x", "y", "z"), nan, np.float64),
         heading=grid(tr["heading"], nan, np.float64),
-        present=present,
-        gps=grid(np.stack([tr["gps_x"], tr["gps_y"]], axis=1), nan, np.float64),
+        present=rows.present(),
+        gps=grid(stack("gps_x", "gps_y"), nan, np.float64),
         gps_valid=grid(tr["gps_valid"], False, bool),
-        latlon=grid(np.stack([tr["lat"], tr["lon"]], axis=1), nan, np.float64),
-        box2d=grid(np.stack([tr["x1"], tr["y1"], tr["x2"], tr["y2"]], axis=1), nan, np.float64),
-        center2d=grid(np.stack([tr["u"], tr["v"]], axis=1), nan, np.float64),
+        latlon=grid(stack("lat", "lon"), nan, np.float64),
+        box2d=grid(stack("x1", "y1", "x2", "y2"), nan, np.float64),
+        center2d=grid(stack("u", "v"), nan, np.float64),
         depth=grid(tr["depth"], nan, np.float64),
         in_front=grid(tr["in_front"], False, bool),
         in_fov=grid(tr["in_fov"], False, bool),
         occlusion=grid(tr["occlusion"].astype(np.float64), nan, np.float64),
         visible=grid(tr["visible"], False, bool),
         extras=extras,
+        near=near,
+        far=far,
+        max_occlusion=max_occlusion,
+        map_dir=map_dir,
+    )
+
+
+def scene_from_rows(
+    scene_row: dict[str, Any],
+    frames: pa.Table,
+    tracks: pa.Table,
+    *,
+    near: float,
+    far: float,
+    max_occlusion: float,
+    map_dir: str | None = None,
+) -> Scene:
+    """:func:`scene_from_columns` of one scene's rows given as Arrow tables."""
+    return scene_from_columns(
+        scene_row,
+        table_columns(frames),
+        table_columns(tracks),
         near=near,
         far=far,
         max_occlusion=max_occlusion,
