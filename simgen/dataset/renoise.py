@@ -43,7 +43,7 @@ from simgen.dataset.files import (
 from simgen.dataset.manifest import MANIFEST
 from simgen.dataset.reader import Dataset
 from simgen.dataset.resume import check_out_folder, clear_dataset, make_writable
-from simgen.dataset.schemas import TABLES
+from simgen.dataset.schemas import TABLES, RowGrid
 from simgen.errors import SimgenError
 from simgen.geo import to_latlon
 from simgen.maps import load_buildings, load_map_info
@@ -172,18 +172,11 @@ def renoise_shard(
         rows = order[lo:hi]
         flo, fhi = np.searchsorted(f_sid[f_order], [s, s + 1])
         t_time = f_time[f_order[flo:fhi]]
-        T = int(row["n_frames"])
-        t = frame[rows]
-        uniq, inv = np.unique(agent[rows], return_inverse=True)
-        N = len(uniq)
-        first = np.zeros(N, dtype=np.int64)
-        first[inv[::-1]] = np.arange(len(inv))[::-1]
-        pos = np.full((T, N, 2), np.nan)
-        pos[t, inv, 0], pos[t, inv, 1] = x[rows], y[rows]
-        head = np.full((T, N), np.nan)
-        head[t, inv] = heading[rows]
-        present = np.zeros((T, N), dtype=bool)
-        present[t, inv] = True
+        g = RowGrid(frame[rows], agent[rows], int(row["n_frames"]))
+        t, inv, first = g.t, g.i, g.first
+        pos = g.grid(np.stack([x[rows], y[rows]], axis=1), np.nan, np.float64)
+        head = g.grid(heading[rows], np.nan, np.float64)
+        present = g.present()
         old = json.loads(row["noise"])
         if seed is None and "seed" not in old:
             raise SimgenError(f"scene {s} records no noise seed; pass --seed to draw new ones")
