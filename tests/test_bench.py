@@ -36,10 +36,32 @@ def test_ratio_and_phases_parts_print_consistent_figures():
     raw = float(re.search(r"raw libsumo stepping \+ position getters:\s+([\d.]+) s", out)[1])
     gen = float(re.search(r"generator \(simulate \+ label \+ write\):\s+([\d.]+) s", out)[1])
     median = float(re.search(r"ratio generator / raw: median ([\d.]+) over 2 simulations", out)[1])
-    assert raw > 0 and gen > 0
-    # With two simulations the median is the mean of their ratios, which lies between them.
     lo, hi = map(float, re.search(r"range ([\d.]+)-([\d.]+)", out).groups())
-    assert lo <= median <= hi
+    # Each simulation's line: raw vs generator ms a scene, then every whole run raw/generator.
+    sims = re.findall(
+        r"simulation (\d+): ([\d.]+) vs ([\d.]+) ms a scene \(whole runs, raw/generator: ([\d/ ]+)\)",
+        out,
+    )
+    assert [int(k) for k, *_ in sims] == [0, 1]
+    per = 2  # --per-sim
+    raw_ms = [float(r) for _, r, _, _ in sims]
+    gen_ms = [float(g) for _, _, g, _ in sims]
+    assert raw > 0 and gen > 0
+    # The totals are the simulations' per-scene figures added up (0.1 ms rounding each).
+    assert raw == pytest.approx(sum(raw_ms) * per / 1000, abs=0.01 + 2 * 0.05 * per / 1000)
+    assert gen == pytest.approx(sum(gen_ms) * per / 1000, abs=0.01 + 2 * 0.05 * per / 1000)
+    # The ratio recomputed from the printed per-simulation times: two simulations, so the
+    # median is the mean of the two ratios, and the range is their min and max.
+    ratios = sorted(g / r for g, r in zip(gen_ms, raw_ms, strict=True))
+    assert lo == pytest.approx(ratios[0], abs=0.006)
+    assert hi == pytest.approx(ratios[1], abs=0.006)
+    assert median == pytest.approx(sum(ratios) / 2, abs=0.006)
+    # One repeat: each side's fastest run is its only run, so the whole-run figure is the
+    # simulation's cost (start-up + scenes + write) a scene, rounded to 1 ms.
+    for (*_, whole), want_r, want_g in zip(sims, raw_ms, gen_ms, strict=True):
+        (run,) = whole.split()
+        got_r, got_g = map(float, run.split("/"))
+        assert got_r == pytest.approx(want_r, abs=0.6) and got_g == pytest.approx(want_g, abs=0.6)
     phases = dict(re.findall(r"^  (\S.*?)\s{2,}([\d.]+)$", out, flags=re.M))
     label = float(phases["label: all (build_scene)"])
     parts = sum(
