@@ -22,6 +22,9 @@ _PUBLIC = {
     "GeneratorConfig": "simgen.config",
     "generate": "simgen.generate",
     "SimgenError": "simgen.errors",
+    "Window": "simgen.window_cut",
+    "WindowConfig": "simgen.windows",
+    "WindowIndex": "simgen.window_index",
 }
 
 __all__ = ["__version__", *_PUBLIC]

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from simgen.errors import SimgenError
+from simgen.scene import Scene
 
 PROTOCOLS = ("natural", "masked")
 
@@ -44,6 +45,9 @@ class WindowConfig:
     min_out_of_sight: int = 1  # out-of-sight agents (the targets)
     min_visible: float = 0.8  # fraction of the span an agent must be visible to count as seen
     min_truth: float = 0.5  # natural: fraction of the window a target must be in front
+    max_in_sight: int = 16  # a Window's in-sight slots (more are dropped, counted)
+    max_out_of_sight: int = 8  # its out-of-sight slots
+    gps_scale: float = 50.0  # metres per normalised unit (Window.normalised)
 
     @property
     def length(self) -> int:
@@ -62,6 +66,16 @@ class WindowConfig:
             self.min_out_of_sight >= 1,
             f"min_out_of_sight must be at least 1, got {self.min_out_of_sight}",
         )
+        need(
+            self.max_in_sight >= self.min_in_sight,
+            f"max_in_sight ({self.max_in_sight}) must be at least min_in_sight ({self.min_in_sight})",
+        )
+        need(
+            self.max_out_of_sight >= self.min_out_of_sight,
+            f"max_out_of_sight ({self.max_out_of_sight}) must be at least "
+            f"min_out_of_sight ({self.min_out_of_sight})",
+        )
+        need(self.gps_scale > 0, f"window gps_scale must be > 0 metres, got {self.gps_scale}")
         for name in ("min_visible", "min_truth"):
             value = getattr(self, name)
             need(0 <= value <= 1, f"window {name} must be in [0, 1], got {value}")
@@ -87,13 +101,24 @@ class Classes:
 
     def usable(self, protocol: str, cfg: WindowConfig) -> np.ndarray:
         """(W,) bool: which windows hold the task under ``protocol``."""
-        if protocol == "natural":
-            return (self.in_sight.sum(axis=1) >= cfg.min_in_sight) & (
-                self.hidden.sum(axis=1) >= cfg.min_out_of_sight
-            )
-        if protocol == "masked":
-            return self.seen.sum(axis=1) >= cfg.min_in_sight + cfg.min_out_of_sight
-        raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
+        return usable_counts(
+            protocol, cfg, self.in_sight.sum(axis=1), self.hidden.sum(axis=1), self.seen.sum(axis=1)
+        )
+
+
+def usable_counts(
+    protocol: str,
+    cfg: WindowConfig,
+    n_in_sight: np.ndarray,
+    n_hidden: np.ndarray,
+    n_seen: np.ndarray,
+) -> np.ndarray:
+    """The usable-window rule on per-window agent counts (any shape, int): bool, same shape."""
+    if protocol == "natural":
+        return (n_in_sight >= cfg.min_in_sight) & (n_hidden >= cfg.min_out_of_sight)
+    if protocol == "masked":
+        return n_seen >= cfg.min_in_sight + cfg.min_out_of_sight
+    raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
 
 
 def _window_sums(x: np.ndarray, starts: np.ndarray, length: int) -> np.ndarray:
@@ -123,4 +148,71 @@ def classify(
         in_sight=pres_obs & (vis_obs >= need_obs),
         hidden=pres_win & (vis_obs == 0) & (front_win >= need_truth),
         seen=pres_win & (vis_win >= need_win),
+    )
+
+
+def classify_scene(scene: Scene, cfg: WindowConfig) -> Classes:
+    """:func:`classify` on a scene's ``present``, ``visible`` and ``in_front`` masks."""
+    return classify(scene.present, scene.visible, scene.in_front, cfg)
+
+
+def count_usable(scene: Scene, protocol: str, cfg: WindowConfig) -> int:
+    """Usable windows of an in-memory scene under ``protocol`` (what the index holds of it)."""
+    return int(classify_scene(scene, cfg).usable(protocol, cfg).sum())
+
+
+# -- which agents a window holds ------------------------------------------------------
+@dataclass(frozen=True)
+class Choice:
+    """One window's agents: agent columns of the scene, each group in agent-id order."""
+
+    in_sight: np.ndarray  # (a,) int64, a <= max_in_sight
+    out_of_sight: np.ndarray  # (b,) int64, b <= max_out_of_sight
+    dropped_in_sight: int  # agents that met the rule beyond max_in_sight
+    dropped_out_of_sight: int
+
+
+def masked_rng(seed: int, scene_id: int, t0: int) -> np.random.Generator:
+    """The generator that draws the masked protocol's targets of one window."""
+    return np.random.default_rng([int(seed), int(scene_id), int(t0)])
+
+
+def choose(
+    classes: Classes,
+    w: int,
+    agent_id: np.ndarray,
+    protocol: str,
+    cfg: WindowConfig,
+    seed: int,
+    scene_id: int,
+) -> Choice:
+    """The agents of window ``w`` of ``classes`` (a usable one) under ``protocol``.
+
+    natural: out-of-sight = the ``hidden`` agents, in-sight = the other ``in_sight`` ones.
+    masked: ``cfg.min_out_of_sight`` agents drawn without replacement among the ``seen``
+    ones (in agent-id order) by :func:`masked_rng`; in-sight = the other ``in_sight`` ones.
+    Candidates are taken in agent-id order, so the choice does not depend on the order of
+    the scene's agent columns; beyond the maxima the last ones in that order are dropped.
+    """
+    ids = np.asarray(agent_id).astype(str)
+
+    def by_id(cols: np.ndarray) -> np.ndarray:
+        return cols[np.argsort(ids[cols], kind="stable")]
+
+    if protocol == "natural":
+        out = by_id(np.flatnonzero(classes.hidden[w]))
+    elif protocol == "masked":
+        pool = by_id(np.flatnonzero(classes.seen[w]))
+        rng = masked_rng(seed, scene_id, classes.starts[w])
+        out = by_id(pool[rng.choice(len(pool), size=cfg.min_out_of_sight, replace=False)])
+    else:
+        raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
+    cand = classes.in_sight[w].copy()
+    cand[out] = False
+    ins = by_id(np.flatnonzero(cand))
+    return Choice(
+        ins[: cfg.max_in_sight],
+        out[: cfg.max_out_of_sight],
+        max(0, len(ins) - cfg.max_in_sight),
+        max(0, len(out) - cfg.max_out_of_sight),
     )

@@ -63,6 +63,12 @@ class SceneRows:
     frames: dict[str, Any]
     tracks: dict[str, Any]
     grid: RowGrid
+    _shard: _Shard
+    _span: tuple[int, int]  # the scene's track rows in the shard
+
+    def stacked(self, names: tuple[str, ...]) -> np.ndarray:
+        """(R, k) track columns ``names`` side by side (one gather serves them all)."""
+        return self._shard.stacked(names)[slice(*self._span)]
 
     @property
     def agent_id(self) -> np.ndarray:
@@ -86,8 +92,9 @@ class _Shard:
         self.ranges: dict[str, dict[int, tuple[int, int]]] = {}
         for name in ("frames", "tracks"):
             cols = self.cols[name]
-            sid = cols["scene_id"]
-            if len(sid) > 1 and not (np.all(sid[1:] >= sid[:-1])):
+            sid, frame = cols["scene_id"], cols["frame"]
+            d_sid, d_frame = np.diff(sid), np.diff(frame)
+            if not np.all((d_sid > 0) | ((d_sid == 0) & (d_frame >= 0))):
                 # Not written by simgen (its rows come in scene then frame order): sort once.
                 order = np.lexsort((cols["frame"], sid))
                 self.cols[name] = cols = {c: v[order] for c, v in cols.items()}
@@ -98,6 +105,7 @@ class _Shard:
                 int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)
             }
         self._rows: dict[int, SceneRows] = {}
+        self._stacked: dict[tuple[str, ...], np.ndarray] = {}
         self.nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
 
     def rows(self, scene_id: int) -> SceneRows:
@@ -108,8 +116,15 @@ class _Shard:
             tracks = {c: v[t0:t1] for c, v in self.cols["tracks"].items()}
             meta = self.meta[scene_id]
             grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
-            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid)
+            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid, self, (t0, t1))
         return self._rows[scene_id]
+
+    def stacked(self, names: tuple[str, ...]) -> np.ndarray:
+        if names not in self._stacked:
+            a = np.stack([self.cols["tracks"][c] for c in names], axis=1)
+            self._stacked[names] = a
+            self.nbytes += a.nbytes
+        return self._stacked[names]
 
 
 def _nbytes(v: Any) -> int:

@@ -1,0 +1,350 @@
+"""The window index of a dataset: every usable ``(scene, t0, out-of-sight set)``, split by scene.
+
+Built once from five track columns (``scene_id``, ``frame``, ``agent_id``, ``visible``,
+``in_front``) with :func:`simgen.windows.classify` on all the scenes of a shard at once, and
+stored beside the dataset as ``DATASET/windows/<protocol>-<key>.parquet`` (plain Parquet:
+one row per window). ``key`` hashes the protocol, the :class:`WindowConfig`, the seed of the
+masked draws, the split and the dataset's shard checksums, so a changed dataset or setting
+gets a new file, and a file whose recorded key does not match (or that cannot be read) is
+rebuilt. Scenes go to ``train``/``valid``/``test`` each on its own, by a hash of its id and
+the split seed, so no scene is in two splits and adding scenes moves no other scene.
+
+Example::
+
+    index = WindowIndex("data/sim", protocol="natural")
+    train = index.split("train")
+    window = train[0]  # a simgen.window_cut.Window
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from simgen.dataset.files import atomic_write
+from simgen.dataset.reader import Dataset
+from simgen.dataset.schemas import EGO_POSE, RowGrid, table_columns
+from simgen.errors import SimgenError
+from simgen.window_cut import Window, assemble, slot_columns, slot_labels
+from simgen.windows import PROTOCOLS, Choice, Classes, WindowConfig, choose, classify, usable_counts
+
+INDEX_VERSION = 1
+SPLITS = ("train", "valid", "test")
+_COLUMNS = ["scene_id", "frame", "agent_id", "visible", "in_front"]
+_META = b"simgen.window_index"
+# The track columns a window reads, side by side: floats (FIELDS' name -> column range).
+_FLOATS = ("x", "y", "z", "gps_x", "gps_y", "u", "v", "x1", "y1", "x2", "y2")
+_FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 11)}
+_VISUAL = slice(5, 11)
+_FLAGS = ("visible", "in_front", "gps_valid")
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Fractions of scenes in train/valid/test (summing to 1) and the seed that deals them."""
+
+    train: float = 0.8
+    valid: float = 0.1
+    test: float = 0.1
+    seed: int = 0
+
+    def validate(self) -> SplitConfig:
+        fr = (self.train, self.valid, self.test)
+        if min(fr) < 0 or abs(sum(fr) - 1) > 1e-9:
+            raise SimgenError(f"split fractions must be >= 0 and sum to 1, got {fr}")
+        return self
+
+    def assign(self, scene_ids: np.ndarray) -> np.ndarray:
+        """(n,) int8 split of each scene (index into ``SPLITS``), from its id alone."""
+        u = np.array(
+            [np.random.SeedSequence([self.seed, int(s)]).generate_state(1)[0] for s in scene_ids],
+            dtype=np.float64,
+        ).reshape(-1)
+        u /= 2.0**32
+        return (u >= self.train).astype(np.int8) + (u >= self.train + self.valid)
+
+
+def index_key(ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: SplitConfig) -> str:
+    """The hash that names an index file (16 hex digits)."""
+    shards = [[r["chunk"], {t: f["sha256"] for t, f in r["files"].items()}] for r in ds.shards]
+    spec = {
+        "version": INDEX_VERSION,
+        "protocol": protocol,
+        "config": dataclasses.asdict(cfg),
+        "seed": int(seed),
+        "split": dataclasses.asdict(split),
+        "shards": shards,
+    }
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _per_scene(x: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """Sums of ``x`` (W, sum N) over each scene's agent columns ``off[j]:off[j + 1]``
+    (cumulative sums, as scenes may have no agents): (W, n_scenes)."""
+    cs = np.zeros((x.shape[0], x.shape[1] + 1), dtype=np.int64)
+    np.cumsum(x, axis=1, out=cs[:, 1:])
+    return cs[:, off[1:]] - cs[:, off[:-1]]
+
+
+def _shard_windows(
+    ds: Dataset, rec: dict[str, Any], protocol: str, cfg: WindowConfig, seed: int
+) -> list[tuple[int, int, Choice]]:
+    """The usable windows of one shard's scenes: (scene_id, t0, choice)."""
+    tables = ds.shard_tables(
+        rec,
+        columns={"scenes": ["scene_id", "n_frames"], "frames": ["scene_id"], "tracks": _COLUMNS},
+        as_dictionary=True,
+    )
+    tr = table_columns(tables["tracks"])
+    order = np.lexsort((tr["frame"], tr["scene_id"]))
+    tr = {c: v[order] for c, v in tr.items()}
+    sid = tr["scene_id"]
+    ids, lo = np.unique(sid, return_index=True)
+    hi = np.append(lo[1:], len(sid))
+    span = {int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)}
+    n_frames = {r["scene_id"]: r["n_frames"] for r in tables["scenes"].to_pylist()}
+    out = []
+    for T in sorted(set(n_frames.values())):
+        # One (T, sum N) grid of all this shard's T-frame scenes: agents side by side.
+        scenes = [s for s in sorted(n_frames) if n_frames[s] == T and s in span]
+        if not scenes:
+            continue
+        rows = [np.arange(*span[s]) for s in scenes]
+        grids = [RowGrid(tr["frame"][r], tr["agent_id"].codes[r], T) for r in rows]
+        off = np.concatenate([[0], np.cumsum([g.shape[1] for g in grids])]).astype(np.int64)
+        total = int(off[-1])
+        flat = np.concatenate([g.t * total + o + g.i for g, o in zip(grids, off, strict=False)])
+        picked = np.concatenate(rows)
+        masks = {}
+        for name in ("present", "visible", "in_front"):
+            m = np.zeros(T * total, dtype=bool)
+            m[flat] = True if name == "present" else tr[name][picked]
+            masks[name] = m.reshape(T, total)
+        cl = classify(masks["present"], masks["visible"], masks["in_front"], cfg)
+
+        usable = usable_counts(
+            protocol,
+            cfg,
+            _per_scene(cl.in_sight, off),
+            _per_scene(cl.hidden, off),
+            _per_scene(cl.seen, off),
+        )
+        for w, j in zip(*np.nonzero(usable), strict=True):
+            sl = slice(int(off[j]), int(off[j + 1]))
+            part = Classes(cl.starts, cl.in_sight[:, sl], cl.hidden[:, sl], cl.seen[:, sl])
+            agent_id = tr["agent_id"].values[grids[j].keys]
+            choice = choose(part, int(w), agent_id, protocol, cfg, seed, scenes[j])
+            out.append((scenes[j], int(cl.starts[w]), choice))
+    return out
+
+
+def _build_table(
+    ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: SplitConfig, key: str
+) -> pa.Table:
+    found = [w for rec in ds.shards for w in _shard_windows(ds, rec, protocol, cfg, seed)]
+    found.sort(key=lambda w: (w[0], w[1]))
+    sids = np.array([w[0] for w in found], dtype=np.int64)
+    meta = {
+        "key": key,
+        "version": INDEX_VERSION,
+        "protocol": protocol,
+        "config": dataclasses.asdict(cfg),
+        "seed": int(seed),
+        "split": dataclasses.asdict(split),
+    }
+    table = pa.table(
+        {
+            "scene_id": pa.array(sids, pa.int64()),
+            "t0": pa.array([w[1] for w in found], pa.int32()),
+            "split": pa.array([SPLITS[k] for k in split.assign(sids)], pa.string()),
+            "in_sight": pa.array([w[2].in_sight.tolist() for w in found], pa.list_(pa.int32())),
+            "out_of_sight": pa.array(
+                [w[2].out_of_sight.tolist() for w in found], pa.list_(pa.int32())
+            ),
+            "dropped_in_sight": pa.array([w[2].dropped_in_sight for w in found], pa.int32()),
+            "dropped_out_of_sight": pa.array(
+                [w[2].dropped_out_of_sight for w in found], pa.int32()
+            ),
+        }
+    )
+    return table.replace_schema_metadata({_META: json.dumps(meta, sort_keys=True)})
+
+
+def _load_table(path: Path, key: str) -> pa.Table | None:
+    """The stored index at ``path`` if it is readable and made for ``key``, else None."""
+    if not path.is_file():
+        return None
+    try:
+        table = pq.read_table(path)
+        meta = json.loads((table.schema.metadata or {}).get(_META, b"{}"))
+    except (pa.ArrowInvalid, OSError, ValueError):
+        return None
+    return table if meta.get("key") == key else None
+
+
+class _Lists:
+    """A list<int> column as offsets (K + 1,) and values."""
+
+    def __init__(self, col: pa.ChunkedArray):
+        col = col.combine_chunks()
+        self.offsets = col.offsets.to_numpy() - col.offsets[0].as_py()
+        self.values = pc.list_flatten(col).to_numpy().astype(np.int64)
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        return self.values[self.offsets[k] : self.offsets[k + 1]]
+
+
+class WindowIndex:
+    """Every usable window of a dataset under one protocol and :class:`WindowConfig`.
+
+    ``len(index)`` windows, ``index[k]`` the :class:`Window` (read from the dataset's
+    cached shards), ``index.split("train")`` the windows of the train scenes (an index
+    too), ``index.counts()`` windows, scenes and dropped agents per split. Windows are
+    ordered by scene id, then start frame. ``index_dir`` stores the index elsewhere than
+    ``DATASET/windows`` (for a read-only dataset); ``rebuild`` forces a new build.
+    """
+
+    def __init__(
+        self,
+        dataset: Dataset | str | os.PathLike,
+        protocol: str = "natural",
+        config: WindowConfig | None = None,
+        seed: int = 0,
+        split: SplitConfig | None = None,
+        index_dir: str | os.PathLike | None = None,
+        rebuild: bool = False,
+    ):
+        if protocol not in PROTOCOLS:
+            raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
+        self.dataset = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+        self.protocol, self.seed = protocol, int(seed)
+        self.config = (config or WindowConfig()).validate()
+        self.split_config = (split or SplitConfig()).validate()
+        key = index_key(self.dataset, protocol, self.config, self.seed, self.split_config)
+        folder = Path(index_dir) if index_dir is not None else self.dataset.root / "windows"
+        self.path = folder / f"{protocol}-{key}.parquet"
+        table = None if rebuild else _load_table(self.path, key)
+        self.built = table is None  # True when this call built the index (not reused)
+        if table is None:
+            table = _build_table(
+                self.dataset, protocol, self.config, self.seed, self.split_config, key
+            )
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+                atomic_write(self.path, lambda tmp: pq.write_table(table, tmp))
+            except OSError as exc:
+                raise SimgenError(
+                    f"cannot write the window index to {folder} ({exc.strerror}); "
+                    "pass index_dir= a writable folder"
+                ) from None
+        self.table = table
+        self._rows = np.arange(table.num_rows)
+        self._scene = table["scene_id"].to_numpy()
+        self._t0 = table["t0"].to_numpy().astype(np.int64)
+        split_names = table["split"].to_numpy(zero_copy_only=False).astype(str)
+        self._split = np.full(len(split_names), -1, dtype=np.int8)
+        for k, name in enumerate(SPLITS):
+            self._split[split_names == name] = k
+        self._in, self._out = _Lists(table["in_sight"]), _Lists(table["out_of_sight"])
+        self._dropped = np.stack(
+            [table[c].to_numpy() for c in ("dropped_in_sight", "dropped_out_of_sight")], axis=1
+        )
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def split(self, name: str) -> WindowIndex:
+        """The windows of the scenes in split ``name`` (train, valid or test)."""
+        if name not in SPLITS:
+            raise SimgenError(f"unknown split {name!r}; use one of: {', '.join(SPLITS)}")
+        view = object.__new__(WindowIndex)
+        view.__dict__.update(self.__dict__)
+        view._rows = self._rows[self._split[self._rows] == SPLITS.index(name)]
+        return view
+
+    def scene_ids(self) -> np.ndarray:
+        """(n,) the distinct scene ids with windows in this index (or split)."""
+        return np.unique(self._scene[self._rows])
+
+    def counts(self) -> dict[str, Any]:
+        """Windows and scenes per split, and agents dropped beyond the slots."""
+        rows = self._rows
+        out: dict[str, Any] = {"windows": {}, "scenes": {}}
+        for k, name in enumerate(SPLITS):
+            sel = rows[self._split[rows] == k]
+            out["windows"][name] = len(sel)
+            out["scenes"][name] = len(np.unique(self._scene[sel]))
+        out["dropped_in_sight"] = int(self._dropped[rows, 0].sum())
+        out["dropped_out_of_sight"] = int(self._dropped[rows, 1].sum())
+        return out
+
+    def entry(self, k: int) -> tuple[int, int, Choice]:
+        """Window ``k``'s (scene_id, t0, choice of agents) without reading the dataset."""
+        if not -len(self) <= k < len(self):
+            raise IndexError(f"window index {k} out of range for {len(self)} windows")
+        r = int(self._rows[k])
+        choice = Choice(self._in[r], self._out[r], *map(int, self._dropped[r]))
+        return int(self._scene[r]), int(self._t0[r]), choice
+
+    def __getitem__(self, k: int) -> Window:
+        scene_id, t0, choice = self.entry(k)
+        return self._cut(scene_id, t0, choice)
+
+    def windows(self, ks: list[int]) -> list[Window]:
+        """A batch of windows, in the order given."""
+        return [self[k] for k in ks]
+
+    def _cut(self, scene_id: int, t0: int, choice: Choice) -> Window:
+        cfg = self.config
+        rows = self.dataset.scene_rows(scene_id)
+        L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
+        cols, slots = slot_columns(choice, cfg)
+        tr, g = rows.tracks, rows.grid
+        lo, hi = np.searchsorted(tr["frame"], [t0, t0 + L])
+        slot_of = np.full(g.shape[1], -1, dtype=np.int64)
+        slot_of[cols] = slots
+        s = slot_of[g.i[lo:hi]]
+        keep = np.flatnonzero(s >= 0)
+        r = lo + keep
+        flat = (g.t[r] - t0) * S + s[keep]
+        fl = np.full((L * S, len(_FLOATS)), np.nan)
+        fl[flat] = rows.stacked(_FLOATS)[r]
+        flags = rows.stacked(_FLAGS)[r]
+        fl[flat[~flags[:, 1]], _VISUAL] = np.nan  # no image position unless in front
+        bl = np.zeros((L * S, 1 + len(_FLAGS)), dtype=bool)
+        bl[flat, 0] = True
+        bl[flat, 1:] = flags
+        grids = {"present": bl[:, 0].reshape(L, S)}
+        for j, name in enumerate(("visible", "in_front", "gps_valid")):
+            grids[name] = bl[:, 1 + j].reshape(L, S)
+        for name, (a, b) in _FLOAT_FIELDS.items():
+            grids[name] = fl[:, a:b].reshape(L, S, b - a)
+        fr = rows.frames
+        f0, f1 = np.searchsorted(fr["frame"], [t0, t0 + L])
+        meta = rows.meta
+        return assemble(
+            scene_id=scene_id,
+            t0=t0,
+            protocol=self.protocol,
+            cfg=cfg,
+            fps=meta["fps"],
+            image_size=(meta["width"], meta["height"]),
+            K=np.asarray(meta["K"], dtype=np.float64).reshape(3, 3),
+            P=fr["P"][f0:f1].reshape(L, 3, 4).copy(),
+            time=fr["time"][f0:f1].copy(),
+            ego_pose=np.stack([fr[c][f0:f1] for c in EGO_POSE], axis=1),
+            grids=grids,
+            agent_id=slot_labels(rows.agent_id, cols, slots, S),
+            agent_type=slot_labels(rows.agent_type, cols, slots, S),
+            choice=choice,
+        )
