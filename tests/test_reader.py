@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 from test_dataset import assert_scene_equal
 
-from simgen.dataset import Dataset, sha256
+from simgen.dataset import Dataset, sha256, write_shard
 from simgen.dataset.schemas import scene_from_rows
 from simgen.errors import SimgenError
 
@@ -78,6 +78,25 @@ def test_cache_is_bounded_by_bytes(tiny_dataset):
     for name in ("time", "P", "pos", "ego_pose"):  # a scene owns its arrays, not the cache's
         getattr(scene, name)[:] = -1.0
         assert (getattr(one[1], name) != -1.0).any(), name
+
+
+def test_least_recently_used_shard_goes_first(tmp_path):
+    from test_windows import hand_scene, write_dataset
+
+    root = tmp_path / "ds"
+    write_dataset(root, [hand_scene(0)])
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["shards"] += [write_shard(root, c, [hand_scene(c)]) for c in (1, 2)]
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    probe = Dataset(root)
+    probe.scene(0)
+    two = Dataset(root, cache_bytes=2 * probe.cached_bytes)
+    for sid in (0, 1, 0, 2):
+        two.scene(sid)
+    assert list(two._cache) == [0, 2]  # 1 was the least recently used
+    two.scene(1)
+    assert list(two._cache) == [2, 1]
+    assert two.cached_bytes <= two.cache_bytes
 
 
 def test_the_checksum_is_checked_after_a_shard_is_dropped_and_read_again(tiny_dataset, tmp_path):

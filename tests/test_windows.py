@@ -77,7 +77,7 @@ def hand_scene(scene_id: int = 0, order: list[int] | None = None) -> Scene:
 
     pos = absent(np.stack([f, f + 0.5, np.zeros_like(f)], axis=2))
     center = absent(np.stack([f * 3, f * 2], axis=2))
-    center[~in_front] = np.nan  # behind the camera: no projection
+    # Projections exist nearer than the near plane too (as in real data): the window masks them.
     box = absent(np.stack([f, f + 1, f + 2, f + 3], axis=2))
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     ext = np.tile(np.eye(4)[:3], (T, 1, 1)) + np.arange(T)[:, None, None] * 0.01
