@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,12 +63,18 @@ class SceneRows:
     frames: dict[str, Any]
     tracks: dict[str, Any]
     grid: RowGrid
-    _shard: _Shard
-    _span: tuple[int, int]  # the scene's track rows in the shard
+    _stacks: dict[tuple[str, ...], np.ndarray] = field(default_factory=dict)
 
     def stacked(self, names: tuple[str, ...]) -> np.ndarray:
-        """(R, k) track columns ``names`` side by side (one gather serves them all)."""
-        return self._shard.stacked(names)[slice(*self._span)]
+        """(R, k) track columns ``names`` side by side (one gather serves them all); kept."""
+        if names not in self._stacks:
+            self._stacks[names] = np.stack([self.tracks[c] for c in names], axis=1)
+        return self._stacks[names]
+
+    @property
+    def extra_bytes(self) -> int:
+        """Bytes of the stacked copies this scene keeps."""
+        return sum(a.nbytes for a in self._stacks.values())
 
     @property
     def agent_id(self) -> np.ndarray:
@@ -105,8 +111,7 @@ class _Shard:
                 int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)
             }
         self._rows: dict[int, SceneRows] = {}
-        self._stacked: dict[tuple[str, ...], np.ndarray] = {}
-        self.nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
+        self._nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
 
     def rows(self, scene_id: int) -> SceneRows:
         if scene_id not in self._rows:
@@ -116,15 +121,12 @@ class _Shard:
             tracks = {c: v[t0:t1] for c, v in self.cols["tracks"].items()}
             meta = self.meta[scene_id]
             grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
-            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid, self, (t0, t1))
+            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid)
         return self._rows[scene_id]
 
-    def stacked(self, names: tuple[str, ...]) -> np.ndarray:
-        if names not in self._stacked:
-            a = np.stack([self.cols["tracks"][c] for c in names], axis=1)
-            self._stacked[names] = a
-            self.nbytes += a.nbytes
-        return self._stacked[names]
+    @property
+    def nbytes(self) -> int:
+        return self._nbytes + sum(r.extra_bytes for r in self._rows.values())
 
 
 def _nbytes(v: Any) -> int:

@@ -1,0 +1,94 @@
+"""Random access figures: scenes/s in order and shuffled, windows/s shuffled, index build.
+
+    python bench/bench_dataset.py [DATASET] [--t-obs 100 --t-pred 100 --stride 10]
+
+Prints: ``Dataset[i]`` scenes/s in order and in shuffled order (each from a fresh
+``Dataset``, so shard decoding is included, then again with the shards cached), the
+``WindowIndex`` build time (built into a temporary folder, the dataset is not written to),
+windows/s in shuffled order (cold and cached), and the peak resident memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from simgen.dataset import Dataset  # noqa: E402
+from simgen.window_index import WindowIndex  # noqa: E402
+from simgen.windows import WindowConfig  # noqa: E402
+
+
+def rate(n: int, seconds: float) -> str:
+    return f"{n / seconds:8.0f} /s ({seconds / n * 1e3:6.2f} ms each)"
+
+
+def scenes_per_s(root: Path, order: np.ndarray) -> tuple[float, float]:
+    ds = Dataset(root)
+    t = time.perf_counter()
+    for k in order:
+        ds[int(k)]
+    cold = time.perf_counter() - t
+    t = time.perf_counter()
+    for k in order:
+        ds[int(k)]
+    return cold, time.perf_counter() - t
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dataset", nargs="?", default="data/sim")
+    ap.add_argument("--t-obs", type=int, default=100)
+    ap.add_argument("--t-pred", type=int, default=100)
+    ap.add_argument("--stride", type=int, default=10)
+    ap.add_argument("--protocol", default="natural")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    root = Path(args.dataset)
+    n = len(Dataset(root))
+    rng = np.random.default_rng(args.seed)
+    print(f"dataset {root}: {n} scenes")
+    for name, order in (("in order", np.arange(n)), ("shuffled", rng.permutation(n))):
+        cold, warm = scenes_per_s(root, order)
+        print(f"Dataset[i] {name:8s}  cold {rate(n, cold)}   cached {rate(n, warm)}")
+    cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        index = WindowIndex(root, args.protocol, cfg, index_dir=tmp)
+        print(
+            f"WindowIndex build ({args.protocol}, t_obs {cfg.t_obs}, t_pred {cfg.t_pred}, "
+            f"stride {cfg.stride}): {time.perf_counter() - t:.2f} s, {len(index)} windows, "
+            f"{index.counts()}"
+        )
+        t = time.perf_counter()
+        WindowIndex(root, args.protocol, cfg, index_dir=tmp)
+        print(f"WindowIndex load (stored file): {time.perf_counter() - t:.3f} s")
+        ks = rng.permutation(len(index))
+        reps = max(1, 5000 // max(1, len(ks)))
+        t = time.perf_counter()
+        for k in ks:
+            index[int(k)]
+        cold = time.perf_counter() - t
+        t = time.perf_counter()
+        for _ in range(reps):
+            for k in rng.permutation(len(index)):
+                index[int(k)]
+        warm = time.perf_counter() - t
+    if len(ks):
+        print(
+            f"windows shuffled   first pass {rate(len(ks), cold)}   cached {rate(reps * len(ks), warm)}"
+        )
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak RSS {peak:.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
