@@ -17,17 +17,19 @@ from simgen.backends.sumo import SumoBackend
 from simgen.backends.sumo_map import read_net
 from simgen.build import build_scene
 from simgen.config import GeneratorConfig
+from simgen.errors import SimgenError
 from simgen.maps import MapInfo
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex
 
 
-def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
-    """Candidate fixed-camera poses: on each incoming road of each traffic-light junction,
-    ``static_offset`` metres back from the junction, just past the right sidewalk, facing it."""
+def static_views(net_file: Path, cfg: GeneratorConfig) -> dict[str, list[np.ndarray]]:
+    """Candidate fixed-camera poses (6,) by junction id: on each incoming road of each
+    traffic-light junction, ``static_offset`` metres back from the junction, just past the
+    right sidewalk, facing it."""
     net = read_net(str(net_file))
     c = cfg.camera
-    views = []
+    views: dict[str, list[np.ndarray]] = {}
     for node in sorted(net.getNodes(), key=lambda n: n.getID()):
         if node.getType() != "traffic_light":
             continue
@@ -43,15 +45,47 @@ def static_views(net_file: Path, cfg: GeneratorConfig) -> list[np.ndarray]:
             # An edge's lanes lie to the right of its shape; the camera stands just past the sidewalk.
             p = np.array([jx, jy]) - c.static_offset * d + (width + 0.8) * right
             yaw = float(np.arctan2(jy - p[1], jx - p[0]))
-            views.append(np.array([p[0], p[1], c.static_height, yaw, c.static_pitch, 0.0]))
+            pose = np.array([p[0], p[1], c.static_height, yaw, c.static_pitch, 0.0])
+            views.setdefault(node.getID(), []).append(pose)
+    if not views:
+        raise SimgenError(
+            f"the network {net_file} has no traffic-light junction for a fixed camera to watch; "
+            "use --camera ego or another --map"
+        )
     return views
 
 
+def chunk_junction(cfg: GeneratorConfig, chunk: int, junctions: list[str]) -> str:
+    """The junction a fixed camera watches in chunk ``chunk`` (one per simulation, so that
+    the focus traffic gathers there)."""
+    rng = np.random.default_rng([seeds.sim_seed(cfg.seed, chunk), 0x7C])
+    return sorted(junctions)[int(rng.integers(len(junctions)))]
+
+
 def make_backend(
-    cfg: GeneratorConfig, chunk: int, net_file: Path, work_dir: Path | None = None
+    cfg: GeneratorConfig,
+    chunk: int,
+    net_file: Path,
+    work_dir: Path | None = None,
+    junction: str | None = None,
 ) -> SumoBackend:
-    """The (not yet started) simulation of chunk ``chunk``: its traffic, seed and duration."""
+    """The (not yet started) simulation of chunk ``chunk``: its traffic, seed and duration;
+    ``junction`` is the one a fixed camera watches (the focus traffic gathers there)."""
     t = cfg.traffic
+    ego = cfg.camera.mode == "ego"
+    focus = None
+    if t.focus_pedestrians > 0 or (ego and t.escorts > 0):
+        focus = {
+            "pedestrians": t.focus_pedestrians,
+            "escorts": t.escorts if ego else 0,
+            "reach": cfg.camera.radius,
+            "ahead": (t.focus_ahead_min, t.focus_ahead_max),
+            "escort_speed": t.ego_speed,
+            "side_share": t.focus_side_share,
+            "bicycle_share": t.escort_bicycle_share,
+        }
+        if not ego:
+            focus["junction"] = junction
     return SumoBackend(
         net_file,
         cfg.dt,
@@ -60,7 +94,9 @@ def make_backend(
         vehicle_rate=t.vehicle_rate,
         pedestrian_rate=t.pedestrian_rate,
         shares={"truck": t.truck_share, "bus": t.bus_share, "bicycle": t.bicycle_share},
-        ego=cfg.camera.mode == "ego",
+        ego=ego,
+        ego_speed=t.ego_speed,
+        focus=focus,
         work_dir=work_dir,
     )
 
@@ -82,8 +118,13 @@ def run_chunk(
     T = cfg.frames
     net_file = Path(map_dir) / "net.net.xml"
     ego = cfg.camera.mode == "ego"
-    views = static_views(net_file, cfg) if not ego else []
-    backend = make_backend(cfg, chunk, net_file, work_dir)
+    views: list[np.ndarray] = []
+    junction = None
+    if not ego:
+        by_junction = static_views(net_file, cfg)
+        junction = chunk_junction(cfg, chunk, list(by_junction))
+        views = by_junction[junction]
+    backend = make_backend(cfg, chunk, net_file, work_dir, junction)
     scenes: list[Scene] = []
     noise_desc = cfg.noise.resolved()
     backend.start()

@@ -36,11 +36,21 @@ class TrafficConfig:
     """Vehicles and pedestrians inserted as Poisson processes."""
 
     vehicle_rate: float = 0.3  # vehicles inserted per second over the whole network
-    pedestrian_rate: float = 0.2  # persons inserted per second
+    pedestrian_rate: float = 0.05  # persons inserted per second (background; see focus_*)
     truck_share: float = 0.05  # fraction of vehicles that are trucks
     bus_share: float = 0.03
     bicycle_share: float = 0.05
     warmup: float = 200.0  # s simulated before the first recorded frame
+    ego_speed: float = 5.6  # m/s speed cap of the camera car (20 km/h: a campus or shared street)
+    # Traffic where the camera looks (simgen.backends.sumo_focus): persons kept walking within
+    # camera.radius of it, starting on sidewalks focus_ahead_min..max m ahead of the ego (or
+    # at the fixed camera's junction), and cars kept driving ahead of the ego on its route.
+    focus_pedestrians: int = 16
+    escorts: int = 2
+    focus_ahead_min: float = 35.0  # m
+    focus_ahead_max: float = 60.0  # m
+    focus_side_share: float = 0.4  # of those persons start in the streets at the next junctions
+    escort_bicycle_share: float = 0.5  # of the kerb-lane escorts are cyclists
 
 
 @dataclass(frozen=True)

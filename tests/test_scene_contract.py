@@ -256,7 +256,9 @@ def test_pedestrians_lie_on_walkable_lanes(generated):
                 if edge.getFunction() == "walkingarea" and len(shape) >= 3:
                     walk.append(shapely.Polygon(shape).buffer(0))
                 walk.append(shapely.LineString(shape).buffer(lane.getWidth() / 2))
-    area = shapely.union_all(walk).buffer(0.3)  # a person's half-length: we store the centre
+    # We store a person's centre; SUMO's striping model lets one that squeezes past another
+    # stand up to half its width (0.25 m) past the lane edge: 0.3 m half-length + 0.25 m.
+    area = shapely.union_all(walk).buffer(0.55)
     pts = np.concatenate(
         [
             s.pos[s.present[:, k], k, :2]

@@ -13,18 +13,30 @@ import gc
 import itertools
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
+from simgen.backends.sumo_focus import Focus, Street
 from simgen.backends.sumo_map import sumo_home
-from simgen.backends.sumo_traffic import EGO_SIZE, PED, VTYPES, class_edges, write_trips
+from simgen.backends.sumo_traffic import (
+    EGO_MAX_SPEED,
+    EGO_SIZE,
+    PED,
+    VTYPES,
+    class_edges,
+    write_trips,
+)
 from simgen.errors import SimgenError
 
 EGO = "ego"
 
 EGO_CHECK_EVERY = 5  # steps between checks of the ego's route (0.5 s at 10 fps)
 EGO_OFFSET = EGO_SIZE[0] / 2  # m, front bumper -> footprint centre
+FOCUS_EVERY = 10  # steps between the focus's checks (1 s at 10 fps)
+LANE_CHANGE_S = 2.0  # s a lane change takes
+EGO_TARGET_TRIES = 6  # random destinations compared when the ego needs a new one
 
 _active: str | None = None  # the label of the simulation running in this process
 
@@ -72,8 +84,12 @@ class SumoBackend:
         dt: step length in seconds (one frame).
         duration: seconds of traffic to draw (warm-up included).
         seed: SUMO's seed and the trip generator's.
-        vehicle_rate, pedestrian_rate, shares: the traffic (see :func:`write_trips`).
+        vehicle_rate, pedestrian_rate, shares: the background traffic (see :func:`write_trips`).
         ego: add an ego vehicle that drives for the whole run.
+        ego_speed: the ego's speed cap, m/s.
+        focus: keyword arguments of :class:`~simgen.backends.sumo_focus.Focus` (pedestrians,
+            escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``), or
+            None for background traffic only.
         work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
             on close; the system temp folder if None).
     """
@@ -89,6 +105,8 @@ class SumoBackend:
         pedestrian_rate: float,
         shares: dict[str, float],
         ego: bool = True,
+        ego_speed: float = EGO_MAX_SPEED,
+        focus: dict[str, Any] | None = None,
         work_dir: Path | None = None,
     ):
         self.net_file = Path(net_file)
@@ -102,12 +120,16 @@ class SumoBackend:
         self.duration = duration
         self.seed = int(seed)
         self.with_ego = ego
+        self.ego_speed = ego_speed
+        self.focus_args = focus
+        self.focus: Focus | None = None
         self.rng = np.random.default_rng([self.seed, 0x5E0])
         self._tmp: tempfile.TemporaryDirectory | None = None
         self._codes: dict[str, int] = {}
         self._id_list: list[str] = []
         self._infos: dict[str, AgentInfo] = {}
         self._ego_edges: list[str] = class_edges(self.net_file)["passenger"]
+        self._street = Street.of(str(self.net_file))
         self._ego_route_len = 0
         self._ego_count = 0
         self._steps = 0
@@ -151,6 +173,10 @@ class SumoBackend:
             "warn",
             "--collision.check-junctions",
             "false",
+            # Lane changes take LANE_CHANGE_S instead of one step: no 3 m sideways jumps
+            # of an agent, or of the camera, between two frames.
+            "--lanechange.duration",
+            f"{LANE_CHANGE_S}",
             "--log",
             str(Path(self._tmp.name) / "sumo.log"),
         ]
@@ -166,6 +192,16 @@ class SumoBackend:
         self._getters = _fast_getters(libsumo)
         if self.with_ego:
             self._add_ego()
+        if self.focus_args is not None:
+            self.focus = Focus(
+                libsumo,
+                self.rng,
+                self._street,
+                class_edges(self.net_file)["pedestrian"],
+                self._ego_edges,
+                ego=EGO if self.with_ego else None,
+                **self.focus_args,
+            )
 
     def close(self) -> None:
         global _active
@@ -194,20 +230,35 @@ class SumoBackend:
         self._ego_count += 1
         ls.route.add(rid, [start])
         ls.vehicle.add(EGO, rid, typeID="egotype", departLane="best", departSpeed="max")
+        ls.vehicle.setMaxSpeed(EGO, self.ego_speed)
         self._new_ego_target()
 
     def _new_ego_target(self) -> None:
+        """A new destination for the ego, chosen among a few random ones as the route with
+        the fewest turns per edge (then the longest): it drives down streets the way a car
+        crossing town does, instead of turning at every block, which would sweep its
+        camera off everyone it was watching."""
         ls = self.libsumo
-        for _ in range(20):
+        best: tuple[float, int] | None = None
+        best_target = None
+        for _ in range(EGO_TARGET_TRIES):
             target = self._ego_edges[int(self.rng.integers(len(self._ego_edges)))]
             try:
                 ls.vehicle.changeTarget(EGO, target)
             except ls.TraCIException:
                 continue
             route = ls.vehicle.getRoute(EGO)
-            if len(route) >= 3:
-                break
-        self._ego_route_len = len(ls.vehicle.getRoute(EGO))
+            if len(route) < 3:
+                continue
+            score = (self._street.turns(route) / len(route), -len(route))
+            if best is None or score < best:
+                best, best_target = score, target
+        if best_target is not None:
+            ls.vehicle.changeTarget(EGO, best_target)
+        route = ls.vehicle.getRoute(EGO)
+        self._ego_route_len = len(route)
+        if self.focus is not None:
+            self.focus.retarget(route[-1])
 
     def _keep_ego_driving(self, vids: tuple[str, ...]) -> None:
         ls = self.libsumo
@@ -228,8 +279,11 @@ class SumoBackend:
         vlist, step = self._getters[0], self._getters[-1]
         for _ in range(int(round(seconds / self.dt))):
             step()
+            self._steps += 1
             if self.with_ego:
                 self._keep_ego_driving(vlist())
+            if self.focus is not None and self._steps % FOCUS_EVERY == 0:
+                self.focus.step()
 
     def agent_info(self, agent_id: str) -> AgentInfo:
         """Type and size of an agent, from the vType its id was given in the trip file."""
@@ -274,7 +328,7 @@ class SumoBackend:
         # SUMO's ID lists rarely change between steps: reuse the previous frame's codes.
         last_ids: tuple[str, ...] = ()
         last_codes = np.zeros(0, dtype=np.int64)
-        with_ego = self.with_ego
+        with_ego, focus = self.with_ego, self.focus
         # The loop keeps ~10^4 small tuples alive, which would set off Python's cyclic
         # collector hundreds of times a scene (a few ms); tuples of floats hold no cycles.
         gc_was_enabled = gc.isenabled()
@@ -284,10 +338,12 @@ class SumoBackend:
                 step()
                 vids = vlist()
                 pids = plist()
-                if with_ego:
-                    self._steps += 1
-                    if self._steps % EGO_CHECK_EVERY == 0:
-                        self._keep_ego_driving(vids)
+                self._steps += 1
+                if with_ego and self._steps % EGO_CHECK_EVERY == 0:
+                    self._keep_ego_driving(vids)
+                if focus is not None and self._steps % FOCUS_EVERY == 0:
+                    focus.step()
+                    vids, pids = vlist(), plist()
                 xy_ext(map(vpos, vids))
                 xy_ext(map(ppos, pids))
                 ang_ext(map(vang, vids))
