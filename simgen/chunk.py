@@ -6,6 +6,7 @@ so a dataset is the same whatever the number of workers.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from simgen.errors import SimgenError
 from simgen.maps import MapInfo
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex
+from simgen.windows import count_usable
 
 
 def static_views(net_file: Path, cfg: GeneratorConfig) -> dict[str, list[np.ndarray]]:
@@ -109,11 +111,17 @@ def run_chunk(
     buildings: BuildingIndex | None,
     on_scene: Callable[[], None] | None = None,
     work_dir: Path | None = None,
+    skipped: Counter | None = None,
 ) -> list[Scene]:
     """Simulate chunk ``chunk`` and return its scenes; ``on_scene`` is called after each.
 
+    Clips are recorded one after another; one whose ego camera is missing at some frame, or
+    (with ``cfg.min_usable``) that holds no usable window, is dropped and counted in
+    ``skipped`` by reason, and the next clip takes its scene id. After
+    ``cfg.clip_budget`` clips the chunk ends with what it has (counted too).
     ``work_dir`` holds the simulation's temporary files (see :class:`SumoBackend`).
     """
+    skipped = Counter() if skipped is None else skipped
     scene_ids = cfg.chunk_scenes(chunk)
     T = cfg.frames
     net_file = Path(map_dir) / "net.net.xml"
@@ -130,45 +138,42 @@ def run_chunk(
     backend.start()
     try:
         backend.warm_up(cfg.traffic.warmup)
-        for sid in scene_ids:
+        todo = list(scene_ids)
+        for _ in range(cfg.clip_budget(len(todo))):
+            if not todo:
+                break
+            sid = todo[0]
             sseed = seeds.scene_seed(cfg.seed, sid)
             batch = backend.record(T)
-            ego_states = fill_gaps(batch.ego)
+            if ego and not np.isfinite(batch.ego).all():
+                skipped["no camera"] += 1  # the ego left the network: the camera would jump
+                continue
             if ego:
-                pose = cam.mounted_pose(
-                    ego_states[:, :2], ego_states[:, 3], ego_states[:, 2], cfg.camera.mount
-                )
+                e = batch.ego
+                pose = cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], cfg.camera.mount)
             else:
                 rng = np.random.default_rng(sseed)
                 pose = np.repeat(views[int(rng.integers(len(views)))][None], T, axis=0)
-            scenes.append(
-                build_scene(
-                    sid,
-                    sseed,
-                    batch,
-                    backend.agent_info,
-                    pose,
-                    cfg,
-                    map_info,
-                    buildings,
-                    seeds.noise_seed(cfg.seed, sid),
-                    noise_desc,
-                )
+            scene = build_scene(
+                sid,
+                sseed,
+                batch,
+                backend.agent_info,
+                pose,
+                cfg,
+                map_info,
+                buildings,
+                seeds.noise_seed(cfg.seed, sid),
+                noise_desc,
             )
+            if cfg.min_usable and not count_usable(scene, cfg.min_usable, cfg.windows):
+                skipped["no usable window"] += 1
+                continue
+            todo.pop(0)
+            scenes.append(scene)
             if on_scene is not None:
                 on_scene()
+        skipped["not made (clip budget spent)"] += len(todo)
     finally:
         backend.close()
     return scenes
-
-
-def fill_gaps(ego: np.ndarray) -> np.ndarray:
-    """Ego states (T, 4) with NaN rows (ego momentarily absent) held from the nearest valid row."""
-    ok = np.isfinite(ego).all(axis=1)
-    if ok.all() or not ok.any():
-        return np.nan_to_num(ego)
-    idx = np.where(ok, np.arange(len(ego)), -1)
-    idx = np.maximum.accumulate(idx)
-    first = np.flatnonzero(ok)[0]
-    idx[idx < 0] = first
-    return ego[idx]

@@ -10,9 +10,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from simgen.camera import INTRINSICS_PRESETS, Mount
 from simgen.errors import SimgenError
 from simgen.noise.config import NoiseConfig
+from simgen.windows import PROTOCOLS, WindowConfig
 
 BACKENDS = ("sumo",)
 MAP_KINDS = ("grid", "spider", "rand")
@@ -96,6 +99,12 @@ class GeneratorConfig:
     buildings: BuildingConfig = field(default_factory=BuildingConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
+    # What counts as a usable window (the OST task); reported after a run, and with
+    # min_usable ("natural" or "masked") scenes without one are not written: the simulation
+    # records clips until the chunk has its scenes or has tried max_tries times as many.
+    windows: WindowConfig = field(default_factory=WindowConfig)
+    min_usable: str | None = None
+    max_tries: float = 4.0
 
     @property
     def dt(self) -> float:
@@ -107,8 +116,14 @@ class GeneratorConfig:
 
     def sim_duration(self, n_scenes: int) -> float:
         """Seconds of traffic one simulation draws for ``n_scenes`` scenes: the warm-up, the
-        recorded frames and a 10 s margin."""
-        return self.traffic.warmup + n_scenes * self.frames * self.dt + 10.0
+        frames of every clip it may record (:attr:`clip_budget`) and a 10 s margin."""
+        return self.traffic.warmup + self.clip_budget(n_scenes) * self.frames * self.dt + 10.0
+
+    def clip_budget(self, n_scenes: int) -> int:
+        """Clips a simulation may record for ``n_scenes`` scenes: a clip without its camera
+        (the ego left the network) or, with ``min_usable``, without a usable window is
+        dropped and another recorded."""
+        return int(np.ceil(n_scenes * (self.max_tries if self.min_usable else 1.25)))
 
     def chunk_scenes(self, chunk: int) -> range:
         start = chunk * self.scenes_per_sim
@@ -129,6 +144,17 @@ class GeneratorConfig:
         need(
             self.scenes_per_sim >= 1,
             f"scenes_per_sim must be at least 1, got {self.scenes_per_sim}",
+        )
+        need(
+            self.min_usable in (None, *PROTOCOLS),
+            f"unknown --min-usable {self.min_usable!r}; use natural, masked or none",
+        )
+        need(self.max_tries >= 1, f"max_tries must be at least 1, got {self.max_tries}")
+        self.windows.validate()
+        need(
+            self.min_usable is None or self.frames >= self.windows.length,
+            f"--min-usable needs scenes of at least one window ({self.windows.length} frames), "
+            f"got --frames {self.frames}",
         )
         m = self.map
         need(m.kind in MAP_KINDS, f"unknown map {m.kind!r}; use one of: {', '.join(MAP_KINDS)}")
@@ -186,6 +212,7 @@ class GeneratorConfig:
             buildings=BuildingConfig(**d.pop("buildings")),
             camera=CameraConfig(**cam),
             noise=NoiseConfig.from_resolved(d.pop("noise")),
+            windows=WindowConfig(**d.pop("windows", {})),
             **d,
         )
 
@@ -209,7 +236,7 @@ SCENARIO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # Vi-Fi-like: a fixed camera at a busy crossing, mostly pedestrians.
     "vifi": {
         "camera": {"mode": "static"},
-        "traffic": {"pedestrian_rate": 1.2, "vehicle_rate": 0.3},
+        "traffic": {"pedestrian_rate": 0.1, "vehicle_rate": 0.3, "focus_pedestrians": 25},
     },
     # Sparse suburb: fewer agents, longer blocks.
     "sparse": {"map": {"spacing": 150.0}, "traffic": {"vehicle_rate": 0.2, "pedestrian_rate": 0.2}},

@@ -28,6 +28,7 @@ from simgen.dataset.writer import write_shard
 from simgen.errors import SimgenError, cli_errors
 from simgen.maps import open_map
 from simgen.noise.spec import parse_noise_spec
+from simgen.report import chunk_stats, summary, totals
 
 
 class _Parser(argparse.ArgumentParser):
@@ -98,6 +99,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=100,
         help="scenes cut from one simulation (default 100)",
     )
+    p.add_argument(
+        "--t-obs",
+        type=int,
+        default=None,
+        help="observed frames of a window, for the usable-window count (default 100)",
+    )
+    p.add_argument(
+        "--t-pred",
+        type=int,
+        default=None,
+        help="predicted frames of a window after the observed ones (default 100)",
+    )
+    p.add_argument(
+        "--min-usable",
+        default="none",
+        help="write only scenes with a usable window under this protocol: natural, masked or "
+        "none (default none: write every scene); --n then counts usable scenes",
+    )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
@@ -115,6 +134,7 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         frames=a.frames,
         fps=a.fps,
         scenes_per_sim=a.scenes_per_sim,
+        min_usable=None if a.min_usable == "none" else a.min_usable,
     )
     m = {
         k: v
@@ -123,6 +143,9 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
     }
     if m:
         cfg = replace(cfg, map=replace(cfg.map, **m))
+    w = {k: v for k, v in (("t_obs", a.t_obs), ("t_pred", a.t_pred)) if v is not None}
+    if w:
+        cfg = replace(cfg, windows=replace(cfg.windows, **w))
     if a.warmup is not None:
         cfg = replace(cfg, traffic=replace(cfg.traffic, warmup=a.warmup))
     if a.camera is not None:
@@ -138,16 +161,6 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
 
 # -- worker side ----------------------------------------------------------------------
 _map_cache: dict[str, Any] = {}
-
-
-def chunk_stats(scenes) -> dict[str, Any]:
-    agents: Counter = Counter()
-    rows = visible = 0
-    for sc in scenes:
-        agents.update(sc.agent_type.tolist())
-        rows += int(sc.present.sum())
-        visible += int(sc.visible.sum())
-    return {"agents": dict(agents), "rows": rows, "visible": visible}
 
 
 def produce_chunk(
@@ -169,9 +182,12 @@ def produce_chunk(
         on_scene = lambda: progress(chunk)  # noqa: E731
     else:
         on_scene = lambda: progress.put(chunk)  # noqa: E731
-    scenes = run_chunk(cfg, chunk, map_dir, info, buildings, on_scene=on_scene, work_dir=Path(out))
+    skipped: Counter = Counter()
+    scenes = run_chunk(
+        cfg, chunk, map_dir, info, buildings, on_scene=on_scene, work_dir=Path(out), skipped=skipped
+    )
     record = write_shard(Path(out), chunk, scenes)
-    record["stats"] = chunk_stats(scenes)
+    record["stats"] = chunk_stats(scenes, skipped, cfg.windows)
     return record
 
 
@@ -255,28 +271,9 @@ def generate(
     finally:
         bar.close()
     manifest["complete"] = True
+    manifest["usable"] = totals(manifest)["usable"]
     write_json_atomic(out / MANIFEST, manifest)
     return manifest
-
-
-def summary(manifest: dict[str, Any], elapsed: float, out: Path) -> str:
-    agents: Counter = Counter()
-    rows = visible = 0
-    for rec in manifest["shards"]:
-        st = rec["stats"]
-        agents.update(st["agents"])
-        rows += st["rows"]
-        visible += st["visible"]
-    n = sum(len(r["scene_ids"]) for r in manifest["shards"])
-    ins = visible / rows if rows else 0.0
-    by_type = ", ".join(f"{k} {v}" for k, v in sorted(agents.items()))
-    return (
-        f"dataset   {out}\n"
-        f"scenes    {n} ({manifest['config']['frames']} frames at {manifest['config']['fps']:g} Hz)\n"
-        f"agents    {sum(agents.values())} ({by_type})\n"
-        f"in-sight  {ins:.1%} of agent-frames, out-of-sight {1 - ins:.1%}\n"
-        f"elapsed   {elapsed:.1f} s ({n / max(elapsed, 1e-9):.1f} scenes/s)"
-    )
 
 
 @cli_errors

@@ -99,7 +99,9 @@ def test_summary_matches_dataset(tiny_run):
     out, proc = tiny_run
     assert proc.stderr == ""  # --quiet: no progress bar
     lines = dict(line.split(None, 1) for line in proc.stdout.strip().splitlines())
-    assert set(lines) == {"dataset", "scenes", "agents", "in-sight", "elapsed"}
+    assert set(lines) == {"dataset", "scenes", "agents", "in-sight", "usable", "windows", "elapsed"}
+    # 30-frame scenes hold no window of the default 100 + 100 frames
+    assert lines["usable"].startswith("0 of 4 scenes under natural, 0 under masked")
     assert lines["dataset"] == str(out)
     assert lines["scenes"] == "4 (30 frames at 10 Hz)"
     tracks = read_table(out, "tracks")

@@ -22,7 +22,7 @@ from simgen.errors import SimgenError
 def clear_dataset(out: Path) -> None:
     """Delete the dataset in ``out`` (refusing a folder that holds no OST-Sim manifest)."""
     read_manifest(out)  # refuse to delete anything that is not ours
-    for name in (*TABLES, "maps"):
+    for name in (*TABLES, "maps", "windows"):  # windows/: the window index files
         shutil.rmtree(out / name, ignore_errors=True)
     (out / MANIFEST).unlink()
 
