@@ -91,7 +91,9 @@ class GeneratorConfig:
     n: int = 1000  # scenes
     seed: int = 0
     backend: str = "sumo"
-    frames: int = 200  # frames per scene (T_obs + T_pred)
+    # frames per scene: 40 s, room for 21 windows of 100 + 100 frames at a 1 s stride (an
+    # ego camera's 20 s windows are usable far more often when a clip has several starts)
+    frames: int = 400
     fps: float = 10.0
     scenes_per_sim: int = 100  # scenes cut from one simulation (start-up paid once)
     map: MapConfig = field(default_factory=MapConfig)
@@ -230,11 +232,13 @@ def replace(cfg: Any, **changes: Any) -> Any:
 
 
 # Scenario presets: named overrides of the defaults (``--preset``).
-SCENARIO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+SCENARIO_PRESETS: dict[str, dict[str, Any]] = {
     # An ego car in a grid town with cars, trucks, buses, cyclists and pedestrians.
     "urban": {},
     # Vi-Fi-like: a fixed camera at a busy crossing, mostly pedestrians.
+    # Its windows are usable wherever they start, so its clips are one window long.
     "vifi": {
+        "frames": 200,
         "camera": {"mode": "static"},
         "traffic": {"pedestrian_rate": 0.1, "vehicle_rate": 0.3, "focus_pedestrians": 25},
     },
@@ -249,5 +253,8 @@ def apply_preset(cfg: GeneratorConfig, name: str) -> GeneratorConfig:
     if name not in SCENARIO_PRESETS:
         raise SimgenError(f"unknown preset {name!r}; use one of: {', '.join(SCENARIO_PRESETS)}")
     for group, changes in SCENARIO_PRESETS[name].items():
-        cfg = replace(cfg, **{group: replace(getattr(cfg, group), **changes)})
+        if isinstance(changes, dict):
+            cfg = replace(cfg, **{group: replace(getattr(cfg, group), **changes)})
+        else:  # a top-level field, e.g. frames
+            cfg = replace(cfg, **{group: changes})
     return cfg

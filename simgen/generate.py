@@ -8,6 +8,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -67,8 +68,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--frames",
         type=int,
-        default=200,
-        help="frames per scene (default 200 = 100 observed + 100 predicted)",
+        default=None,
+        help="frames per scene (default 400, 40 s: 21 windows of 100 observed + 100 predicted "
+        "frames at a 10-frame stride; preset vifi: 200)",
     )
     p.add_argument("--fps", type=float, default=10.0, help="frame rate in Hz (default 10)")
     p.add_argument(
@@ -117,11 +119,46 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="write only scenes with a usable window under this protocol: natural, masked or "
         "none (default none: write every scene); --n then counts usable scenes",
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="GROUP.FIELD=VALUE",
+        help="override any config field, e.g. --set traffic.escorts=0 --set camera.far=80 "
+        "(groups: map, traffic, buildings, camera, windows; repeatable; applied last)",
+    )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
+
+
+SETTABLE = ("map", "traffic", "buildings", "camera", "windows")
+
+
+def apply_setting(cfg: GeneratorConfig, item: str) -> GeneratorConfig:
+    """``GROUP.FIELD=VALUE`` (VALUE as JSON, else as text) applied to ``cfg``."""
+    key, eq, text = item.partition("=")
+    group, dot, name = key.strip().partition(".")
+    if not eq or not dot or group not in SETTABLE:
+        raise SimgenError(
+            f"--set {item!r} is not GROUP.FIELD=VALUE with GROUP one of {', '.join(SETTABLE)}; "
+            "e.g. --set traffic.escorts=0"
+        )
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text
+    sub = getattr(cfg, group)
+    old = getattr(sub, name, None)
+    if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if old is not None and type(value) is not type(old):
+        raise SimgenError(
+            f"--set {key}={text}: {key} is of type {type(old).__name__}, like its default {old!r}"
+        )
+    return replace(cfg, **{group: replace(sub, **{name: value})})
 
 
 def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
@@ -131,7 +168,7 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         n=a.n,
         seed=a.seed,
         backend=a.backend,
-        frames=a.frames,
+        frames=cfg.frames if a.frames is None else a.frames,
         fps=a.fps,
         scenes_per_sim=a.scenes_per_sim,
         min_usable=None if a.min_usable == "none" else a.min_usable,
@@ -152,6 +189,8 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         cfg = replace(cfg, camera=replace(cfg.camera, mode=a.camera))
     if a.noise is not None:
         cfg = replace(cfg, noise=parse_noise_spec(a.noise))
+    for item in a.set:
+        cfg = apply_setting(cfg, item)
     if a.workers < 1:
         raise SimgenError(f"--workers must be at least 1, got {a.workers}")
     if a.resume and a.overwrite:
