@@ -20,7 +20,6 @@ from simgen.noise import (
     NoiseConfig,
     NoiseContext,
     draw_noise,
-    draw_scene_noise,
     parse_noise_spec,
 )
 from simgen.noise.fixes import Dropout, LowRate
@@ -277,9 +276,6 @@ def test_seeded_reproducibility_and_stream_independence():
     keep = np.flatnonzero(types == "pedestrian")
     p = draw_noise(pos[:, keep], types[keep], 0.1, cfg, 7, present=present[:, keep])
     np.testing.assert_array_equal(p.error, a.error[:, keep])
-    # The compatibility wrapper gives the same fixes.
-    gps, valid = draw_scene_noise(pos, types, 0.1, cfg, 7)
-    np.testing.assert_array_equal(gps, a.gps)
 
 
 def test_appending_a_model_keeps_the_earlier_draws():

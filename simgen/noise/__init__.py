@@ -17,7 +17,7 @@ A noise model never touches the exact track. Modules, in import order:
 
 from simgen.noise.config import LOW_RATE_COLUMNS, NoiseConfig, is_noise_column
 from simgen.noise.devices import DeviceDraw, GpsNoise, device, resample_fixes, resolve_device
-from simgen.noise.draw import NoiseDraw, draw_noise, draw_scene_noise, type_stream
+from simgen.noise.draw import NoiseDraw, draw_noise, type_stream
 from simgen.noise.models import NoiseContext, NoiseModel
 from simgen.noise.presets import DEFAULT_BY_TYPE, PRESETS
 from simgen.noise.registry import NOISE_TYPES, model_from_spec
@@ -39,7 +39,6 @@ __all__ = [
     "SweepSetting",
     "device",
     "draw_noise",
-    "draw_scene_noise",
     "is_noise_column",
     "model_from_spec",
     "parse_noise_spec",

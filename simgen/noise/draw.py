@@ -102,16 +102,3 @@ def draw_noise(
         if k != "bool":
             extras[name][~present] = np.nan
     return NoiseDraw(gps, valid & present, error, extras)
-
-
-def draw_scene_noise(
-    pos_xy: np.ndarray,
-    agent_type: np.ndarray,
-    dt: float,
-    config: NoiseConfig,
-    seed: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Noisy fixes ``gps`` (T, N, 2) metres and ``gps_valid`` (T, N) for every agent of a
-    scene; see :func:`draw_noise` (which also gives the IMU and low-rate extras)."""
-    d = draw_noise(pos_xy, agent_type, dt, config, seed)
-    return d.gps, d.gps_valid
