@@ -177,6 +177,13 @@ class SumoBackend:
             # of an agent, or of the camera, between two frames.
             "--lanechange.duration",
             f"{LANE_CHANGE_S}",
+            # Persons in junction walking areas follow paths drawn with 20 points (not 4),
+            # in stripes 1 m wide (not 0.64): with the defaults they switch paths and stripes
+            # by up to 3 m in one step; with these, 20x fewer steps exceed 3 m/s.
+            "--pedestrian.striping.walkingarea-detail",
+            "20",
+            "--pedestrian.striping.stripe-width",
+            "1.0",
             "--log",
             str(Path(self._tmp.name) / "sumo.log"),
         ]
