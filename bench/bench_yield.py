@@ -102,6 +102,13 @@ def main() -> int:
     p.add_argument(
         "--frames", type=int, default=None, help="pass --frames (default: the generator's)"
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        help="pass --set GROUP.FIELD=VALUE to this tree's generator (repeatable), for ablations",
+    )
+    p.add_argument("--label", default="this tree", help="the table's label for this tree's rows")
     a = p.parse_args()
     cfg = WindowConfig()
     trees: list[tuple[str, Path]] = [(a.label, ROOT)]
@@ -129,7 +136,7 @@ def main() -> int:
         for preset in a.presets.split(","):
             n = a.n or DEFAULT_N.get(preset, 100)
             for label, tree in trees:
-                out = Path(tmp.name) / f"{label}-{preset}".replace(" ", "_")
+                out = Path(tmp.name) / f"{len(trees) and trees.index((label, tree))}-{preset}"
                 extra = ["--min-usable", a.min_usable] if a.min_usable and tree == ROOT else []
                 extra += ["--frames", str(a.frames)] if a.frames else []
                 if tree == ROOT:

@@ -48,12 +48,12 @@ class TrafficConfig:
     # Traffic where the camera looks (simgen.backends.sumo_focus): persons kept walking within
     # camera.radius of it, starting on sidewalks focus_ahead_min..max m ahead of the ego (or
     # at the fixed camera's junction), and cars kept driving ahead of the ego on its route.
-    focus_pedestrians: int = 16
+    focus_pedestrians: int = 20
     escorts: int = 2
     focus_ahead_min: float = 35.0  # m
     focus_ahead_max: float = 60.0  # m
     focus_side_share: float = 0.4  # of those persons start in the streets at the next junctions
-    escort_bicycle_share: float = 0.5  # of the kerb-lane escorts are cyclists
+    escort_bicycle_share: float = 1.0  # of the kerb-lane escorts are cyclists
 
 
 @dataclass(frozen=True)
