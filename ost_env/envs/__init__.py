@@ -1,0 +1,1 @@
+"""The environment classes (one module per task; ``urban`` holds all registered ids)."""

@@ -1,0 +1,200 @@
+"""``OST-Urban-v0``: out-of-sight trajectory prediction as a Gymnasium environment.
+
+An episode is one clip (live: ``episode_frames`` of the env's own simulation; replay: one
+stored scene). The env shows one window of it: ``t_obs`` observed frames of in-sight
+agents (visual and noisy sensor tracks) and of out-of-sight agents (noisy sensor tracks
+only). The action is every out-of-sight slot's image track over the window's ``t_obs +
+t_pred`` frames; the reward scores it against the exact ground truth
+(:mod:`ost_env.reward`), and the window moves on to the clip's next usable start
+(``stride`` frames later where that start is usable).
+
+* ``terminated``: the scored window was the clip's last (the clip's task is done); the
+  returned observation then repeats the scored window.
+* ``truncated``: only from ``TimeLimit`` (``max_episode_steps`` of the registered ids).
+
+``info`` (reset and step) holds the exact ground truth of the window in the returned
+observation (``truth_*``, see :func:`ost_env.observe.encode`); a step's ``info`` also holds
+the scored window's ``mse_d``, ``mse_p`` (px^2), ``ade``, ``fde`` (px), ``n_d``, ``n_p``
+and ``scored_scene_id`` / ``scored_t0``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ost_env.config import EnvConfig, merge
+from ost_env.observe import encode
+from ost_env.reward import score
+from ost_env.sources import LazyEpisode, Source, make_source
+from ost_env.spaces import action_space, action_to_pixels, observation_space
+from simgen.window_cut import Window
+
+
+class UrbanEnv(gym.Env):
+    """The OST environment (see the module docstring and :class:`ost_env.config.EnvConfig`).
+
+    Args:
+        config: overrides of :func:`ost_env.config.default_config` (a dict; unknown keys
+            and impossible values raise :class:`ost_env.config.ConfigError`).
+        render_mode: None (rendering is not implemented yet).
+    """
+
+    metadata = {"render_modes": [], "render_fps": 1}
+    variant: dict[str, Any] = {}  # the registered id's options, under the user's config
+
+    @classmethod
+    def default_config(cls) -> EnvConfig:
+        """This id's defaults: :func:`ost_env.config.default_config` with :attr:`variant`."""
+        return merge(EnvConfig(), cls.variant)
+
+    def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
+        if render_mode is not None:
+            raise gym.error.Error(f"OST env: render_mode {render_mode!r} is not supported yet")
+        self.render_mode = render_mode
+        self.config: EnvConfig = merge(self.default_config(), config)
+        self._source: Source | None = None
+        self._source_config: EnvConfig | None = None
+        self._build_spaces()
+        self._check_source()  # a bad dataset fails at make
+        self._episode: Sequence[Window] = ()
+        self._j = 0
+        self._obs: dict[str, np.ndarray] | None = None
+        self._truth: dict[str, Any] = {}
+
+    def _build_spaces(self) -> None:
+        self.observation_space = observation_space(self.config)
+        self.action_space = action_space(self.config)
+
+    def _check_source(self) -> None:
+        """Open the source the config names (a new one if the config changed)."""
+        if self._source is not None and self._source_config == self.config:
+            return
+        if self._source is not None:
+            self._source.close()
+            self._source = None
+        self._source = make_source(self.config)
+        self._source_config = self.config
+        self._fresh = True
+
+    # -- Gymnasium API -------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Start an episode; ``options={"config": {...}}`` changes options from now on."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"config"}
+        if unknown:
+            raise gym.error.Error(
+                f"OST env reset: unknown option(s) {sorted(unknown)}; the only one is 'config'"
+            )
+        if "config" in options:
+            new = merge(self.config, options["config"])
+            if new != self.config:
+                self.config = new
+                self._build_spaces()
+        self._check_source()
+        if seed is not None or self._fresh:
+            self._source.restart(self.np_random)
+            self._fresh = False
+        self._episode = self._source.episode(self.np_random)
+        self._j = 0
+        self._show(0)
+        return self._obs, dict(self._truth)
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._obs is None:
+            raise gym.error.ResetNeeded("OST env: call reset() before step()")
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != self.action_space.shape:
+            raise ValueError(
+                f"OST env: the action has shape {a.shape}, expected {self.action_space.shape} "
+                "(max_out_of_sight, t_obs + t_pred, 2)"
+            )
+        truth = self._truth
+        pred = action_to_pixels(
+            np.clip(a, -1.0, 1.0), truth["image_size"], self.config.action_reach
+        )
+        parts = score(
+            pred,
+            truth["truth_center2d"],
+            truth["truth_valid"],
+            self.config.t_obs,
+            self.config.reward_scale,
+        )
+        reward = float(parts.pop("reward"))
+        scored = {"scored_scene_id": truth["scene_id"], "scored_t0": truth["t0"]}
+        terminated = self._j + 1 >= len(self._episode)
+        if terminated:  # the scored window again, as new arrays (callers keep what they get)
+            self._obs = {k: v.copy() for k, v in self._obs.items()}
+            self._truth = copy.deepcopy(self._truth)
+        else:
+            self._j += 1
+            self._show(self._j)
+        return self._obs, reward, terminated, False, {**self._truth, **parts, **scored}
+
+    def close(self) -> None:
+        if self._source is not None:
+            self._source.close()
+            self._source = None
+            self._source_config = None
+
+    # -- helpers -------------------------------------------------------------------------
+    def _show(self, j: int) -> None:
+        """Make window ``j`` of the episode the current observation."""
+        self._obs, self._truth = encode(self._episode[j], self.config, self.np_random)
+
+    @property
+    def window(self) -> Window:
+        """The :class:`simgen.Window` of the current observation."""
+        return self._episode[self._j]
+
+    # -- pickling (replay envs; a live env holds a simulation) -----------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        if self.config.live and self._source is not None:
+            raise TypeError(
+                "a live OST env cannot be pickled or copied (it holds this process's libsumo "
+                "simulation); pickle a replay env (config={'dataset': PATH}) or make a new one"
+            )
+        state = dict(self.__dict__)
+        state["_source"] = None
+        state["_source_config"] = None
+        ks = getattr(self._episode, "ks", None)
+        state["_episode"] = () if ks is None else ks
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        ks = state.pop("_episode")
+        self.__dict__.update(state)
+        self._episode = ()
+        if self.config.live:
+            return
+        self._check_source()
+        self._fresh = False
+        if len(ks):
+            self._episode = LazyEpisode(self._source.index, ks)
+
+
+class UrbanNaturalEnv(UrbanEnv):
+    """``OST-Urban-natural-v0``: out of sight means really not visible."""
+
+    variant = {"protocol": "natural"}
+
+
+class CrossingEnv(UrbanEnv):
+    """``OST-Crossing-v0``: a fixed Vi-Fi-like camera at a busy junction (preset ``vifi``)."""
+
+    variant = {"preset": "vifi"}
+
+
+class CrossingNaturalEnv(UrbanEnv):
+    """``OST-Crossing-natural-v0``: the fixed camera under the natural protocol."""
+
+    variant = {"preset": "vifi", "protocol": "natural"}

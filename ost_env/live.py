@@ -1,0 +1,189 @@
+"""The live source: the env's own libsumo simulation, cut into clips as episodes go.
+
+The map is built once into ``cache_dir`` (``~/.cache/ost-sim/maps/<name>-s0``, with a file
+lock so that several processes can share the cache) with simgen's own map builder; nothing
+is downloaded. A simulation is started through simgen's SUMO backend with a seed drawn from
+the env's ``np_random``, warmed up for ``warmup`` seconds, and then records one clip of
+``episode_frames`` frames per episode; each clip becomes a :class:`simgen.Scene`
+(``simgen.build.build_scene``, the generator's own labelling and noise) and its usable
+windows (``simgen.window_cut.scene_windows``) are the episode. A clip without a usable window
+is skipped. After ``clips_per_sim`` clips the simulation restarts with a new seed.
+
+libsumo runs one simulation per process, and a second start would silently replace the
+first, so a process runs at most one live simulation: the first ``reset()`` of a second live
+env while another one's simulation runs raises :class:`LiveSimulationError` and leaves the
+running one untouched (making it is fine; use ``AsyncVectorEnv`` for several at once).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import weakref
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ost_env.config import ConfigError, EnvConfig
+from simgen import camera as cam
+from simgen.build import build_scene
+from simgen.chunk import chunk_junction, make_backend, static_views
+from simgen.config import GeneratorConfig, apply_preset, replace
+from simgen.errors import SimgenError
+from simgen.generate import make_map
+from simgen.maps import open_map
+from simgen.noise.spec import parse_noise_spec
+from simgen.window_cut import Window, scene_windows
+
+MAX_EMPTY_CLIPS = 12  # clips in a row without a usable window before giving up
+ONE_PER_PROCESS = (
+    "only one live OST env can run in a process: libsumo holds one simulation per process and "
+    "a second would silently replace the first; close the other live env first (env.close()), "
+    "replay a dataset instead (config={'dataset': PATH}), or run live envs in separate "
+    "processes (gymnasium.vector.AsyncVectorEnv)"
+)
+
+_owner: weakref.ref | None = None  # the LiveSource that holds this process's simulation
+
+
+class LiveSimulationError(SimgenError, RuntimeError):
+    """The live simulation cannot run (a second one in this process, or SUMO failed)."""
+
+
+def generator_config(cfg: EnvConfig) -> GeneratorConfig:
+    """simgen's generator config for a live env (preset, map, noise, clip length)."""
+    try:
+        gen = apply_preset(GeneratorConfig(), cfg.preset)
+        gen = replace(
+            gen,
+            n=cfg.clips_per_sim,
+            frames=cfg.episode_frames,
+            scenes_per_sim=cfg.clips_per_sim,
+            windows=cfg.window_config(),
+            map=replace(gen.map, kind=cfg.map),
+            traffic=replace(gen.traffic, warmup=float(cfg.warmup)),
+        )
+        if cfg.noise is not None:
+            gen = replace(gen, noise=parse_noise_spec(cfg.noise))
+        return gen.validate()
+    except SimgenError as exc:
+        raise ConfigError(f"OST env config: {exc}") from None
+
+
+def cached_map(gen: GeneratorConfig, root: Path) -> Path:
+    """The map folder of ``gen`` in cache folder ``root``, built once (seed 0)."""
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return make_map(replace(gen, seed=0), root)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+class LiveSource:
+    """Clips from this process's one libsumo simulation (see the module docstring)."""
+
+    def __init__(self, cfg: EnvConfig):
+        self.cfg = cfg
+        self.gen = generator_config(cfg)
+        self.wcfg = cfg.window_config()
+        self.map_dir = cached_map(self.gen, cfg.cache_path())
+        self.net_file = self.map_dir / "net.net.xml"
+        self.map_info, self.buildings = open_map(self.map_dir)
+        self.ego = self.gen.camera.mode == "ego"
+        self.views = None if self.ego else static_views(self.net_file, self.gen)
+        self.noise_desc = self.gen.noise.resolved()
+        self.backend = None
+        self.sim_gen = self.gen
+        self.poses: list[np.ndarray] = []
+        self.clips = 0  # clips recorded by the running simulation
+        self.scenes = 0  # clips of the running simulation made into scenes (their scene ids)
+        self.closed = False
+
+    # -- the simulation ----------------------------------------------------------------
+    def restart(self, rng: np.random.Generator) -> None:
+        """(Re)start the simulation with a seed drawn from ``rng`` and warm it up."""
+        global _owner
+        self._stop()
+        if self.closed:
+            raise LiveSimulationError("this live OST env is closed; make a new one")
+        other = _owner() if _owner is not None else None
+        if other is not None and other is not self and other.backend is not None:
+            raise LiveSimulationError(ONE_PER_PROCESS)
+        gen = replace(self.gen, seed=int(rng.integers(2**31 - 1)))
+        junction = None
+        if self.views is not None:
+            junction = chunk_junction(gen, 0, list(self.views))
+            self.poses = self.views[junction]
+        backend = make_backend(gen, 0, self.net_file, None, junction)
+        try:
+            backend.start()
+        except SimgenError as exc:
+            if "already running" in str(exc):
+                raise LiveSimulationError(ONE_PER_PROCESS) from None
+            raise LiveSimulationError(f"the live simulation did not start: {exc}") from None
+        self.backend, self.sim_gen, self.clips, self.scenes = backend, gen, 0, 0
+        _owner = weakref.ref(self)
+        backend.warm_up(self.gen.traffic.warmup)
+
+    def _stop(self) -> None:
+        """Close the simulation (if any) and free this process's live slot."""
+        global _owner
+        if self.backend is not None:
+            self.backend.close()
+            self.backend = None
+        if _owner is not None and _owner() is self:
+            _owner = None
+
+    def episode(self, rng: np.random.Generator) -> Sequence[Window]:
+        """Record clips until one holds a usable window; its windows in start order."""
+        for _ in range(MAX_EMPTY_CLIPS):
+            if self.backend is None or self.clips >= self.cfg.clips_per_sim:
+                self.restart(rng)
+            windows = self._clip(rng)
+            if windows:
+                return windows
+        raise LiveSimulationError(
+            f"{MAX_EMPTY_CLIPS} live clips of {self.cfg.episode_frames} frames in a row held no "
+            f"usable window under the {self.cfg.protocol} protocol; raise episode_frames, lower "
+            "t_obs/t_pred, or use the masked protocol"
+        )
+
+    def _clip(self, rng: np.random.Generator) -> list[Window]:
+        T, gen = self.cfg.episode_frames, self.sim_gen
+        batch = self.backend.record(T)
+        self.clips += 1
+        if self.ego:
+            e = batch.ego
+            if not np.isfinite(e).all():  # the ego left the network: the camera would jump
+                return []
+            pose = cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], gen.camera.mount)
+        else:
+            view = self.poses[int(rng.integers(len(self.poses)))]
+            pose = np.repeat(view[None], T, axis=0)
+        scene = build_scene(
+            self.scenes,
+            int(rng.integers(2**32)),
+            batch,
+            self.backend.agent_info,
+            pose,
+            gen,
+            self.map_info,
+            self.buildings,
+            int(rng.integers(2**32)),
+            self.noise_desc,
+        )
+        self.scenes += 1
+        return scene_windows(scene, self.cfg.protocol, self.wcfg, seed=int(rng.integers(2**31)))
+
+    def close(self) -> None:
+        """Stop the simulation and free this process's live slot."""
+        self._stop()
+        self.closed = True
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: libsumo may be gone already
+            pass

@@ -1,0 +1,207 @@
+"""Reference policies, ``action = policy(obs)``, and their mean reward over windows.
+
+* :class:`RandomPolicy`: uniform actions (the floor).
+* :class:`FittedCamera`: fits the ground-plane camera map by least squares from the window's
+  in-sight pairs (a normalised DLT of sensor-frame fixes -> box centres, over every observed
+  frame: with every point on the ground, a 3x4 projection is fixed only up to its z column,
+  so the DLT fits the 3x3 ground homography that is that projection without it), applies it
+  to the out-of-sight agents' fixes over the observed frames (gaps filled linearly) and to a
+  constant-velocity continuation of them for the future.
+* :class:`Oracle`: the same tracks projected with the true camera (``expose_camera``).
+
+``python -m ost_env.policies --windows 100`` prints each policy's mean reward (see the README).
+Policies take the structured observation (``flat_obs`` off) of the env they were made for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ost_env.config import ConfigError, EnvConfig
+
+CV_FRAMES = 10  # observed frames the constant-velocity fit uses
+
+
+def _config(env: gym.Env) -> EnvConfig:
+    cfg = env.unwrapped.config
+    if cfg.flat_obs:
+        raise ConfigError("OST reference policies need the structured observation (flat_obs=False)")
+    return cfg
+
+
+class RandomPolicy:
+    """Uniform random actions from the env's action space (seeded)."""
+
+    def __init__(self, env: gym.Env, seed: int = 0):
+        self.space = env.action_space
+        self.space.seed(seed)
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.space.sample()
+
+
+def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """The 3x3 ``H`` with ``dst ~ H @ (src, 1)`` by the normalised DLT; None if < 4 pairs or
+    the pairs do not fix it. ``src``, ``dst`` (n, 2)."""
+    if len(src) < 4:
+        return None
+
+    def similarity(p: np.ndarray) -> np.ndarray:
+        c = p.mean(axis=0)
+        d = np.sqrt(((p - c) ** 2).sum(axis=1)).mean()
+        s = np.sqrt(2) / d if d > 1e-12 else 1.0
+        return np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
+
+    Ts, Td = similarity(src), similarity(dst)
+    x = (Ts[:2, :2] @ src.T).T + Ts[:2, 2]
+    u = (Td[:2, :2] @ dst.T).T + Td[:2, 2]
+    n = len(x)
+    A = np.zeros((2 * n, 9))
+    A[0::2, 0:2], A[0::2, 2] = -x, -1
+    A[0::2, 6:8], A[0::2, 8] = u[:, :1] * x, u[:, 0]
+    A[1::2, 3:5], A[1::2, 5] = -x, -1
+    A[1::2, 6:8], A[1::2, 8] = u[:, 1:] * x, u[:, 1]
+    _, sv, vt = np.linalg.svd(A)
+    if sv[-2] < 1e-9 * sv[0]:
+        return None
+    H = np.linalg.inv(Td) @ vt[-1].reshape(3, 3) @ Ts
+    return H / np.linalg.norm(H)
+
+
+def sensor_tracks(gps: np.ndarray, valid: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each slot's positions over ``length`` frames from its observed fixes: gaps filled
+    linearly (held at the ends), the future continued at the velocity fitted to the last
+    ``CV_FRAMES`` valid fixes. ``gps`` (To, B, 2) units, ``valid`` (To, B);
+    returns (B, length, 2) and (B,) which slots have any fix."""
+    To, B = valid.shape
+    out = np.zeros((B, length, 2))
+    has = valid.any(axis=0)
+    t_all = np.arange(length, dtype=np.float64)
+    for b in np.flatnonzero(has):
+        t = np.flatnonzero(valid[:, b]).astype(np.float64)
+        p = gps[valid[:, b], b].astype(np.float64)
+        for k in range(2):
+            out[b, :To, k] = np.interp(t_all[:To], t, p[:, k])
+        recent = t >= t[-1] - CV_FRAMES + 1
+        if recent.sum() >= 2:
+            tt, pp = t[recent], p[recent]
+            vel = np.polyfit(tt, pp, 1)[0]  # (2,) units per frame
+        else:
+            vel = np.zeros(2)
+        out[b, To:] = out[b, To - 1] + vel * (t_all[To:, None] - (To - 1))
+    return out, has
+
+
+def _to_action(unit: np.ndarray, reach: float) -> np.ndarray:
+    """Normalised pixels (u/W, v/H) (..., 2) -> the action's centred units, clipped."""
+    a = (2.0 * np.nan_to_num(unit, nan=0.5) - 1.0) / reach
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+class FittedCamera:
+    """The camera map fitted from the in-sight pairs, applied to the out-of-sight tracks."""
+
+    def __init__(self, env: gym.Env):
+        self.cfg = _config(env)
+
+    def homography(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0)
+        return fit_homography(obs["in_gps"][pair], obs["in_center"][pair])
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cfg = self.cfg
+        tracks, has = sensor_tracks(obs["out_gps"], obs["out_gps_valid"] > 0, cfg.length)
+        H = self.homography(obs)
+        action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
+        if H is None:
+            return action
+        h = np.concatenate([tracks, np.ones(tracks.shape[:-1] + (1,))], axis=-1) @ H.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unit = h[..., :2] / h[..., 2:]
+        action[has] = _to_action(unit[has], cfg.action_reach)
+        return action
+
+
+class Oracle:
+    """The out-of-sight tracks projected with the true camera (needs ``expose_camera``)."""
+
+    def __init__(self, env: gym.Env):
+        self.cfg = _config(env)
+        if not self.cfg.expose_camera:
+            raise ConfigError("the OST oracle policy needs the env option expose_camera=True")
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cfg = self.cfg
+        tracks, has = sensor_tracks(obs["out_gps"], obs["out_gps_valid"] > 0, cfg.length)
+        C = obs["camera"].astype(np.float64)  # (L, 3, 4)
+        pts = np.concatenate(
+            [tracks, np.zeros(tracks.shape[:-1] + (1,)), np.ones(tracks.shape[:-1] + (1,))], -1
+        )
+        h = np.einsum("tij,btj->bti", C, pts)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unit = h[..., :2] / h[..., 2:]
+        action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
+        action[has] = _to_action(unit[has], cfg.action_reach)
+        return action
+
+
+POLICIES = {"random": RandomPolicy, "fitted": FittedCamera, "oracle": Oracle}
+
+
+def evaluate(env: gym.Env, policy: Any, n_windows: int, seed: int = 0) -> dict[str, float]:
+    """Mean reward, MSE-D, MSE-P, ADE and FDE of ``policy`` over ``n_windows`` scored windows
+    (episodes from ``env.reset(seed=seed)`` on)."""
+    parts: dict[str, list[float]] = {k: [] for k in ("reward", "mse_d", "mse_p", "ade", "fde")}
+    obs, _ = env.reset(seed=seed)
+    while len(parts["reward"]) < n_windows:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        parts["reward"].append(reward)
+        for k in ("mse_d", "mse_p", "ade", "fde"):
+            parts[k].append(info[k])
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return {k: float(np.mean(v)) for k, v in parts.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m ost_env.policies",
+        description="Mean reward of the reference policies over the same windows.",
+    )
+    p.add_argument("--id", default="OST-Urban-v0", help="environment id (default OST-Urban-v0)")
+    p.add_argument("--windows", type=int, default=100, help="scored windows per policy (100)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (0): the same windows for all")
+    p.add_argument(
+        "--config", default="{}", help='env options as JSON, e.g. \'{"dataset": "data/sim"}\''
+    )
+    a = p.parse_args(argv)
+    import ost_env  # noqa: F401  (registers the ids)
+
+    config = {**json.loads(a.config), "expose_camera": True}
+    env = gym.make(a.id, config=config)
+    print(f"{a.id} {json.dumps(json.loads(a.config))}, {a.windows} windows, seed {a.seed}")
+    print(
+        f"{'policy':8} {'reward':>10} {'MSE-D px2':>12} {'MSE-P px2':>12} {'ADE px':>8} {'FDE px':>8}"
+    )
+    try:
+        for name, cls in POLICIES.items():
+            t = time.perf_counter()
+            r = evaluate(env, cls(env), a.windows, a.seed)
+            print(
+                f"{name:8} {r['reward']:10.3f} {r['mse_d']:12.0f} {r['mse_p']:12.0f} "
+                f"{r['ade']:8.1f} {r['fde']:8.1f}   ({time.perf_counter() - t:.1f} s)"
+            )
+    finally:
+        env.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""Where an environment's windows come from: a stored dataset (replay) or a live simulation.
+
+Both give an episode as a list of :class:`simgen.Window` of one clip, in start-frame
+order (each step of the env moves to the next one). :func:`make_source` picks one from the
+config: ``dataset`` set -> :class:`ReplaySource`, else
+:class:`ost_env.live.LiveSource` (imported only then, so replay never loads libsumo).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from ost_env.config import ConfigError, EnvConfig
+from simgen.dataset.reader import Dataset
+from simgen.errors import SimgenError
+from simgen.window_cut import Window
+from simgen.window_index import WindowIndex
+
+
+class Source(Protocol):
+    """What the env asks of a source."""
+
+    def restart(self, rng: np.random.Generator) -> None:
+        """Start afresh from ``rng`` (a seeded reset): live sources restart their simulation."""
+
+    def episode(self, rng: np.random.Generator) -> Sequence[Window]:
+        """The next episode's windows (at least one), drawing any choice from ``rng``."""
+
+    def close(self) -> None: ...
+
+
+class LazyEpisode(Sequence):
+    """A replay episode: the index's windows ``ks``, cut from the cached shard when read."""
+
+    def __init__(self, index: WindowIndex, ks: np.ndarray):
+        self.index, self.ks = index, ks
+
+    def __len__(self) -> int:
+        return len(self.ks)
+
+    def __getitem__(self, j: int) -> Window:  # type: ignore[override]
+        return self.index[int(self.ks[j])]
+
+
+class ReplaySource:
+    """Episodes over the scenes of one split of a dataset, through its window index.
+
+    An episode is one scene drawn uniformly at random; its windows are the index's usable
+    windows of that scene in start-frame order (starts ``stride`` frames apart, where a
+    start holds no usable window it is skipped).
+    """
+
+    def __init__(self, cfg: EnvConfig):
+        root = Path(cfg.dataset).expanduser()
+        try:
+            self.dataset = Dataset(root)
+            frames = int(self.dataset.manifest["config"]["frames"])
+            if frames < cfg.length:
+                raise ConfigError(
+                    f"OST env config: the scenes of {root} are {frames} frames long, shorter "
+                    f"than one window (t_obs + t_pred = {cfg.length}); lower t_obs/t_pred or "
+                    "generate longer scenes (--frames)"
+                )
+            index = WindowIndex(
+                self.dataset,
+                cfg.protocol,
+                cfg.window_config(),
+                seed=cfg.window_seed,
+                index_dir=cfg.index_dir,
+            )
+            self.index = index.split(cfg.split)
+            entries = [self.index.entry(k)[0] for k in range(len(self.index))]
+        except ConfigError:
+            raise
+        except SimgenError as exc:
+            raise ConfigError(f"OST env replay of {root}: {exc}") from None
+        except (OSError, ValueError, KeyError) as exc:
+            raise ConfigError(
+                f"OST env replay of {root}: the dataset is corrupt or unreadable ({exc}); "
+                "generate it again"
+            ) from None
+        if not entries:
+            raise ConfigError(
+                f"OST env config: {root} has no usable window in its {cfg.split} split under "
+                f"the {cfg.protocol} protocol with t_obs={cfg.t_obs}, t_pred={cfg.t_pred}; "
+                "use another split or protocol, or generate more scenes"
+            )
+        sid = np.asarray(entries, dtype=np.int64)
+        self.scene_ids, first = np.unique(sid, return_index=True)
+        self._bounds = np.append(first, len(sid))
+
+    def restart(self, rng: np.random.Generator) -> None:
+        """Nothing to restart: every choice is drawn per episode."""
+
+    def episode(self, rng: np.random.Generator) -> Sequence[Window]:
+        j = int(rng.integers(len(self.scene_ids)))
+        return LazyEpisode(self.index, np.arange(self._bounds[j], self._bounds[j + 1]))
+
+    def close(self) -> None:
+        pass
+
+
+def make_source(cfg: EnvConfig) -> Source:
+    """The source ``cfg`` asks for."""
+    if cfg.live:
+        from ost_env.live import LiveSource
+
+        return LiveSource(cfg)
+    return ReplaySource(cfg)
