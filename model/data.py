@@ -1,0 +1,249 @@
+"""Windows as torch data: one item per (window, out-of-sight set), batches as a dataclass.
+
+An *item* is a dict of numpy arrays in the model's unit-free coordinates (simgen's
+:class:`~simgen.window_cut.Normalisation`: pixels / image size, world metres about the
+camera / ``gps_scale``), with the numbers that invert them, so metrics are taken in pixels
+and metres. ``A`` in-sight and ``O`` out-of-sight slots, ``L = t_obs + t_pred`` frames:
+
+=================  ==============  ===========================================================
+key                shape           meaning
+=================  ==============  ===========================================================
+``in_gps``         (A, L, 2)       in-sight noisy positions, unit (0 where not ``in_gps_ok``)
+``in_vis``         (A, L, 2)       in-sight visual track (image point), unit; ``in_vis_ok``
+``out_gps``        (O, L, 2)       out-of-sight noisy positions (the model reads ``:t_obs``)
+``out_vis``        (O, L, 2)       their hidden visual truth; ``out_vis_ok``
+``out_pos``        (O, L, 2)       their exact world track (sim; ``out_pos_ok`` False on real)
+``in_agent``       (A,)            a real agent in the slot (``out_agent`` (O,) likewise)
+``H``              (L, 3, 3)       true ground-plane homography unit -> unit (sim; NaN on real)
+``px``             (2,)            pixels per unit (W, H); ``origin`` (2,) m; ``m_scale`` () m
+=================  ==============  ===========================================================
+
+:func:`collate` pads items to the batch's largest ``A`` and ``O`` and stacks them into a
+:class:`Batch`. :func:`open_data` opens ``sim:PATH`` (a simgen dataset through its window
+index), ``vifi:PATH`` or ``jrdb:PATH`` (pickles, :mod:`model.real`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from model.errors import DataError
+from simgen.dataset.reader import Dataset
+from simgen.window_cut import Window
+from simgen.window_index import SplitConfig, WindowIndex
+from simgen.windows import WindowConfig
+
+SPLITS = ("train", "valid", "test", "all")
+FLOAT_KEYS = ("in_gps", "in_vis", "out_gps", "out_vis", "out_pos")
+OK_KEYS = ("in_gps_ok", "in_vis_ok", "out_gps_ok", "out_vis_ok", "out_pos_ok")
+
+
+def _fill(a: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``a`` (..., D) with 0 where not ``ok`` (...,) or not finite (float32), and the mask."""
+    ok = ok & np.isfinite(a).all(axis=-1)
+    return np.where(ok[..., None], a, 0.0).astype(np.float32), ok
+
+
+def homography_unit(P: np.ndarray, norm: Any, z0: float = 0.0) -> np.ndarray:
+    """(L, 3, 3) the ground-plane map unit world (x, y, 1) -> unit image (u, v, 1) up to
+    scale, from ``P`` (L, 3, 4) pixels and a window's normalisation; ground height ``z0``
+    metres. Each matrix is scaled to unit Frobenius norm."""
+    W, Hh = norm.image_size
+    s, (ox, oy) = norm.scale, norm.origin
+    G = P[:, :, [0, 1, 3]].astype(np.float64).copy()
+    G[:, :, 2] += z0 * P[:, :, 2]
+    D = np.array([[s, 0.0, ox], [0.0, s, oy], [0.0, 0.0, 1.0]])
+    S = np.diag([1.0 / W, 1.0 / Hh, 1.0])
+    H = S @ G @ D
+    return H / np.linalg.norm(H, axis=(1, 2), keepdims=True)
+
+
+def window_item(w: Window) -> dict[str, np.ndarray]:
+    """One simgen :class:`Window` as an item (see the module table)."""
+    u = w.normalised()
+    ins, outs = w.in_sight, w.out_of_sight
+    item: dict[str, np.ndarray] = {}
+    # (L, A, ...) -> (A, L, ...)
+    item["in_gps"], item["in_gps_ok"] = _fill(u["in_gps"], ins.gps_valid & ins.present)
+    item["in_vis"], item["in_vis_ok"] = _fill(u["in_center2d"], ins.visible & ins.visual_valid)
+    item["out_gps"], item["out_gps_ok"] = _fill(u["out_gps"], outs.gps_valid & outs.present)
+    item["out_vis"], item["out_vis_ok"] = _fill(u["out_center2d"], outs.visual_valid)
+    item["out_pos"], item["out_pos_ok"] = _fill(u["out_pos"][..., :2], outs.present)
+    for k in (*FLOAT_KEYS, *OK_KEYS):
+        item[k] = np.ascontiguousarray(np.swapaxes(item[k], 0, 1))
+    item["in_agent"], item["out_agent"] = ins.mask.copy(), outs.mask.copy()
+    z = np.concatenate([ins.pos[..., 2][ins.present], outs.pos[..., 2][outs.present]])
+    z0 = float(np.median(z)) if len(z) else 0.0
+    item["H"] = homography_unit(w.P, w.norm, z0).astype(np.float32)
+    item["px"] = np.array(w.norm.image_size, dtype=np.float32)
+    item["origin"] = np.array(w.norm.origin, dtype=np.float64)
+    item["m_scale"] = np.array(w.norm.scale, dtype=np.float32)
+    item["key"] = np.array([w.scene_id, w.t0], dtype=np.int64)
+    # Keep the real agents' slots only (collate pads to the batch's largest again).
+    for side, n in (("in_", max(1, ins.n)), ("out_", max(1, outs.n))):
+        for k in item:
+            if k.startswith(side):
+                item[k] = item[k][:n]
+    return item
+
+
+class SimWindows(torch.utils.data.Dataset):
+    """A simgen window index (or one split of it) as a torch dataset of items."""
+
+    def __init__(self, index: WindowIndex, cache: bool = True):
+        self.index = index
+        self.t_obs, self.t_pred = index.config.t_obs, index.config.t_pred
+        self._cache: dict[int, dict[str, np.ndarray]] | None = {} if cache else None
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, k: int) -> dict[str, np.ndarray]:
+        if self._cache is None:
+            return window_item(self.index[k])
+        if k not in self._cache:  # items are small once trimmed to their agents
+            self._cache[k] = window_item(self.index[k])
+        return self._cache[k]
+
+
+@dataclass
+class Batch:
+    """Items stacked: ``B`` windows, ``A``/``O`` slots, ``L`` frames; unit-free floats
+    (see :mod:`model.data`), masks bool. ``t_obs`` frames are observed."""
+
+    in_gps: torch.Tensor  # (B, A, L, 2)
+    in_gps_ok: torch.Tensor  # (B, A, L)
+    in_vis: torch.Tensor  # (B, A, L, 2)
+    in_vis_ok: torch.Tensor  # (B, A, L)
+    out_gps: torch.Tensor  # (B, O, L, 2)
+    out_gps_ok: torch.Tensor  # (B, O, L)
+    out_vis: torch.Tensor  # (B, O, L, 2)
+    out_vis_ok: torch.Tensor  # (B, O, L)
+    out_pos: torch.Tensor  # (B, O, L, 2)
+    out_pos_ok: torch.Tensor  # (B, O, L)
+    in_agent: torch.Tensor  # (B, A) bool
+    out_agent: torch.Tensor  # (B, O) bool
+    H: torch.Tensor  # (B, L, 3, 3)
+    px: torch.Tensor  # (B, 2) pixels per unit
+    origin: torch.Tensor  # (B, 2) float64 metres
+    m_scale: torch.Tensor  # (B,) metres per unit
+    key: torch.Tensor  # (B, 2) scene/sequence id, start frame
+    t_obs: int
+
+    def to(self, device: torch.device | str) -> Batch:
+        """The batch with every tensor on ``device``."""
+        return Batch(
+            **{
+                f.name: (
+                    v.to(device) if isinstance(v := getattr(self, f.name), torch.Tensor) else v
+                )
+                for f in fields(self)
+            }
+        )
+
+    @property
+    def size(self) -> int:
+        return int(self.in_gps.shape[0])
+
+    def pixels(self, unit: torch.Tensor) -> torch.Tensor:
+        """Unit image points (B, O, T, 2) -> pixels."""
+        return unit * self.px[:, None, None, :]
+
+    def metres(self, unit: torch.Tensor) -> torch.Tensor:
+        """Unit world points (B, O, T, 2) -> world metres."""
+        o = self.origin[:, None, None, :].to(torch.float64)
+        return unit.to(torch.float64) * self.m_scale[:, None, None, None].double() + o
+
+
+def _pad(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
+    if a.shape[axis] == n:
+        return a
+    width = [(0, 0)] * a.ndim
+    width[axis] = (0, n - a.shape[axis])
+    return np.pad(a, width)
+
+
+def collate(items: list[dict[str, np.ndarray]], t_obs: int) -> Batch:
+    """Stack items into a :class:`Batch`, padding agent slots to the batch's largest."""
+    A = max(1, max(it["in_agent"].shape[0] for it in items))
+    O = max(1, max(it["out_agent"].shape[0] for it in items))
+    out: dict[str, Any] = {}
+    for k in items[0]:
+        n = A if k.startswith("in_") else O if k.startswith("out_") else None
+        arrs = [_pad(it[k], n) if n is not None else it[k] for it in items]
+        out[k] = torch.from_numpy(np.stack(arrs))
+    return Batch(**out, t_obs=int(t_obs))
+
+
+class Collate:
+    """A picklable ``collate_fn`` for a fixed ``t_obs`` (DataLoader workers)."""
+
+    def __init__(self, t_obs: int):
+        self.t_obs = t_obs
+
+    def __call__(self, items: list[dict[str, np.ndarray]]) -> Batch:
+        return collate(items, self.t_obs)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where windows come from and how they are cut. Frames; ``protocol`` for sim."""
+
+    spec: str = "sim:data/sim"  # sim:PATH, vifi:PATH or jrdb:PATH
+    protocol: str = "masked"  # sim: masked (the paper's) or natural
+    t_obs: int = 100
+    t_pred: int = 100
+    stride: int = 10  # sim: frames between window starts
+    index_seed: int = 0  # sim: the masked draws
+    split_seed: int = 0
+    index_dir: str | None = None  # sim: where the window index is stored (default DATASET/windows)
+
+
+def parse_spec(spec: str) -> tuple[str, Path]:
+    """``kind:PATH`` -> (kind, path); kind is sim, vifi or jrdb."""
+    kind, sep, path = spec.partition(":")
+    if not sep or kind not in ("sim", "vifi", "jrdb") or not path:
+        raise DataError(f"--data {spec!r} is not KIND:PATH with KIND sim, vifi or jrdb")
+    return kind, Path(path)
+
+
+def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
+    """The items of one split (train, valid or test; ``all`` for every window, e.g. of a
+    test set generated on its own) of ``cfg.spec``; every window is in one split only (sim:
+    by scene; Vi-Fi: by video; JRDB: by sequence)."""
+    if split not in SPLITS:
+        raise DataError(f"unknown split {split!r}; use one of: {', '.join(SPLITS)}")
+    kind, path = parse_spec(cfg.spec)
+    if kind == "sim":
+        if not (path / "manifest.json").is_file():
+            raise DataError(f"no simgen dataset at {path} (no manifest.json)")
+        wc = WindowConfig(t_obs=cfg.t_obs, t_pred=cfg.t_pred, stride=cfg.stride)
+        ds = Dataset(path)
+        frames = ds.config.frames
+        if frames < wc.length:
+            raise DataError(
+                f"{path} has scenes of {frames} frames, fewer than --t-obs + --t-pred = "
+                f"{cfg.t_obs} + {cfg.t_pred}; pass shorter windows or generate longer scenes"
+            )
+        index = WindowIndex(
+            ds,
+            protocol=cfg.protocol,
+            config=wc,
+            seed=cfg.index_seed,
+            split=SplitConfig(seed=cfg.split_seed),
+            index_dir=cfg.index_dir,
+        )
+        if len(index) == 0:
+            raise DataError(
+                f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
+                "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
+            )
+        return SimWindows(index if split == "all" else index.split(split))
+    from model.real import RealWindows
+
+    return RealWindows(path, kind, split, cfg.t_obs, cfg.t_pred, seed=cfg.split_seed)

@@ -1,0 +1,182 @@
+"""model.data and model.real: items from simgen windows (normalisation inverted exactly,
+the true homography reproduces the exact projections), batches, splits, and the Vi-Fi and
+JRDB pickle layouts built by hand."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from test_model_support import T_OBS, T_PRED, sim_dataset
+
+from model.data import Collate, DataConfig, open_data, window_item
+from model.errors import DataError
+from model.layers import project
+from model.real import RealWindows, read_jrdb, read_vifi
+from simgen.window_index import SplitConfig, WindowIndex
+from simgen.windows import WindowConfig
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    return sim_dataset(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def index(sim, tmp_path_factory):
+    cfg = WindowConfig(t_obs=T_OBS, t_pred=T_PRED, stride=5)
+    return WindowIndex(
+        sim, "masked", cfg, split=SplitConfig(), index_dir=tmp_path_factory.mktemp("ix")
+    )
+
+
+def test_items_invert_to_the_windows_pixels_and_metres(index):
+    w = index[0]
+    item = window_item(w)
+    n = w.out_of_sight.n
+    b = Collate(T_OBS)([item])
+    px = b.pixels(b.out_vis)[0, :n].numpy()
+    truth = np.swapaxes(w.out_of_sight.center2d, 0, 1)[:n]
+    ok = b.out_vis_ok[0, :n].numpy()
+    assert ok.any()
+    np.testing.assert_allclose(px[ok], truth[ok], rtol=1e-5, atol=1e-3)
+    metres = b.metres(b.out_pos)[0, :n].numpy()
+    exact = np.swapaxes(w.out_of_sight.pos[..., :2], 0, 1)[:n]
+    pok = b.out_pos_ok[0, :n].numpy()
+    np.testing.assert_allclose(metres[pok], exact[pok], atol=1e-3)
+    gok = b.out_gps_ok[0, :n].numpy()
+    gps = b.metres(b.out_gps)[0, :n].numpy()
+    np.testing.assert_allclose(gps[gok], np.swapaxes(w.out_of_sight.gps, 0, 1)[:n][gok], atol=1e-3)
+
+
+def test_the_true_homography_maps_exact_positions_onto_the_exact_projections(index):
+    b = Collate(T_OBS)([window_item(index[k]) for k in range(min(4, len(index)))])
+    p = project(b.H.unsqueeze(1).expand(-1, b.out_pos.shape[1], -1, -1, -1), b.out_pos, bound=1e6)
+    ok = b.out_vis_ok & b.out_pos_ok & b.out_agent.unsqueeze(-1)
+    err = (b.pixels(p) - b.pixels(b.out_vis)).norm(dim=-1)[ok]
+    assert ok.sum() > 0
+    assert float(err.max()) < 0.5  # pixels (ground height constant within the window)
+
+
+def test_batches_pad_agents_and_move_to_a_device(index):
+    items = [window_item(index[k]) for k in range(min(3, len(index)))]
+    b = Collate(T_OBS)(items).to("cpu")
+    A = max(it["in_agent"].shape[0] for it in items)
+    assert b.in_gps.shape == (len(items), A, T_OBS + T_PRED, 2)
+    assert int(b.in_agent.sum()) == sum(int(it["in_agent"].sum()) for it in items)
+    assert b.in_gps.dtype == torch.float32 and b.in_agent.dtype == torch.bool
+
+
+def test_sim_splits_share_no_scene_and_cover_the_index(sim, tmp_path):
+    cfg = DataConfig(
+        spec=f"sim:{sim}", t_obs=T_OBS, t_pred=T_PRED, stride=5, index_dir=str(tmp_path)
+    )
+    parts = {s: open_data(cfg, s) for s in ("train", "valid", "test")}
+    scenes = {s: set(d.index.scene_ids().tolist()) for s, d in parts.items()}
+    assert not (scenes["train"] & scenes["valid"]) and not (scenes["train"] & scenes["test"])
+    full = WindowIndex(
+        sim, "masked", WindowConfig(t_obs=T_OBS, t_pred=T_PRED, stride=5), index_dir=tmp_path
+    )
+    assert sum(len(d) for d in parts.values()) == len(full)
+
+
+def test_too_short_scenes_and_missing_datasets_say_so(sim, tmp_path):
+    with pytest.raises(DataError, match="scenes of 60 frames, fewer than"):
+        open_data(DataConfig(spec=f"sim:{sim}", t_obs=50, t_pred=50), "train")
+    with pytest.raises(DataError, match="no simgen dataset"):
+        open_data(DataConfig(spec=f"sim:{tmp_path}"), "train")
+    with pytest.raises(DataError, match="KIND:PATH"):
+        open_data(DataConfig(spec="csv:x"), "train")
+
+
+# -- Vi-Fi and JRDB layouts ------------------------------------------------------------
+def vifi_file(path, n_seq=4, per_seq=2, L=12, N=3):
+    """A dict of window lists in the Vi-Fi layout (torch tensors, as the public pickle)."""
+    g = np.random.default_rng(0)
+    data = {k: [] for k in ("video", "timestamp", "bbx", "imu", "nearst_gps", "interl_gps")}
+    for s in range(n_seq):
+        for _ in range(per_seq):
+            box = np.stack(
+                [g.uniform(0, 1000, (L, N)), g.uniform(0, 500, (L, N)),
+                 np.full((L, N), 100.0), np.full((L, N), 40.0)], -1,
+            )  # fmt: skip  # left, top, height, width
+            gps = g.normal(0, 5, (L, N, 2))
+            data["video"].append(f"seq{s}")
+            data["timestamp"].append(list(range(L)))
+            data["bbx"].append(torch.tensor(box))
+            data["imu"].append(torch.zeros(L, N, 19))
+            data["nearst_gps"].append(torch.tensor(gps))
+            data["interl_gps"].append(torch.tensor(gps))
+    data["bbx"][0][2, 1] = -1.0  # agent 1 missing at frame 2
+    with open(path, "wb") as f:
+        pickle.dump(data, f)
+    return data
+
+
+def test_vifi_boxes_become_bottom_centres_and_missing_ones_nan(tmp_path):
+    data = vifi_file(tmp_path / "vifi.pkl")
+    points, gps, video = read_vifi(tmp_path / "vifi.pkl")
+    left, top, h, w = data["bbx"][0][5, 0].tolist()
+    np.testing.assert_allclose(points[0][5, 0], [left + w / 2, top + h])  # bottom centre
+    assert np.isnan(points[0][2, 1]).all()
+    assert video[:3] == ["seq0", "seq0", "seq1"]
+    np.testing.assert_allclose(gps[3], data["interl_gps"][3].numpy())
+
+
+def test_vifi_items_are_normalised_as_documented_and_split_by_video(tmp_path):
+    data = vifi_file(tmp_path / "vifi.pkl", n_seq=10)
+    parts = {
+        s: RealWindows(tmp_path / "vifi.pkl", "vifi", s, t_obs=6, t_pred=6)
+        for s in ("train", "valid", "test")
+    }
+    videos = {s: {data["video"][k] for _, _, k in p.windows} for s, p in parts.items()}
+    assert videos["train"] and videos["valid"] and videos["test"]
+    assert not (videos["train"] & videos["valid"]) and not (videos["valid"] & videos["test"])
+    assert not (videos["train"] & videos["test"])
+    assert sum(len(p.windows) for p in parts.values()) == len(data["video"])
+    it = parts["train"][0]
+    _, a = parts["train"].items[0]
+    k = parts["train"].windows[0][2]
+    left, top, h, w = data["bbx"][k][0, a].tolist()
+    np.testing.assert_allclose(it["out_vis"][0, 0] * 2048, [left + w / 2, top + h], rtol=1e-5)
+    g = data["interl_gps"][k].numpy()
+    origin = g[:6].reshape(-1, 2).mean(0)  # mean of all observed fixes
+    np.testing.assert_allclose(it["out_gps"][0, 3] * 50 + origin, g[3, a], atol=1e-4)
+    assert it["in_agent"].sum() == 2  # N = 3: the other two are in sight
+
+
+def test_jrdb_runs_of_overlapping_windows_are_one_sequence(tmp_path):
+    g = np.random.default_rng(2)
+    frames = g.uniform(10, 400, (40, 2, 4))  # one recording: 40 frames, 2 agents
+    frames[..., 2:] = [50.0, 120.0]  # width, height
+    boxes = [frames[0:12], frames[6:18], frames[20:32]]  # windows 0 and 1 overlap
+    centres = [g.normal(0, 3, (12, 2, 3)) for _ in boxes]
+    with open(tmp_path / "jrdb.pkl", "wb") as f:
+        pickle.dump((boxes, centres), f)
+    points, gps, seq = read_jrdb(tmp_path / "jrdb.pkl")
+    assert seq == ["run0", "run0", "run1"]
+    x, y, w, h = boxes[2][4, 1]
+    np.testing.assert_allclose(points[2][4, 1], [x + w / 2, y + h])
+
+
+def test_bad_pickles_say_what_is_wrong(tmp_path):
+    with pytest.raises(DataError, match="no such pickle"):
+        RealWindows(tmp_path / "none.pkl", "vifi", "train")
+    (tmp_path / "junk.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(DataError, match="not a readable pickle"):
+        read_vifi(tmp_path / "junk.pkl")
+    vifi_file(tmp_path / "vifi.pkl")
+    with pytest.raises(DataError, match="not a JRDB-layout pickle"):
+        read_jrdb(tmp_path / "vifi.pkl")
+    with open(tmp_path / "tuple.pkl", "wb") as f:
+        pickle.dump(([np.zeros((5, 2, 4))], [np.zeros((5, 2, 3))]), f)
+    with pytest.raises(DataError, match="not a Vi-Fi-layout pickle"):
+        read_vifi(tmp_path / "tuple.pkl")
+    with pytest.raises(DataError, match="fewer than --t-obs"):
+        RealWindows(tmp_path / "vifi.pkl", "vifi", "train", t_obs=10, t_pred=10)
+    with open(tmp_path / "flat.pkl", "wb") as f:
+        pickle.dump(([np.zeros((5, 4))], [np.zeros((5, 3))]), f)
+    with pytest.raises(DataError, match=r"expected \[L, N, 4\]"):
+        read_jrdb(tmp_path / "flat.pkl")
