@@ -1,0 +1,76 @@
+"""The model configuration (one dataclass for every model, stored in checkpoints) and the
+named models that ``--model`` picks."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from model.errors import DataError
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """What a model is. Frames; sizes in features; Kalman noise in unit coordinates."""
+
+    name: str = "ost"
+    arch: str = "ost"  # ost | seq (vanilla baselines) | kalman-seq | cv (no learning)
+    seq: str = "transformer"  # sequence model of the baselines: transformer, rnn, lstm, gru
+    two_stage: bool = False  # seq: denoise (observed frames) -> predict (all frames)
+    t_obs: int = 100
+    t_pred: int = 100
+    d_model: int = 64
+    layers: int = 2
+    heads: int = 4
+    dropout: float = 0.0
+    # OST modules (§4); False is the paper's "w/o" ablation of that module.
+    sde: bool = True  # Sensor Denoising Encoder
+    mpe: bool = True  # Mapping Parameters Estimator (False: one learned matrix for all)
+    vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
+    opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
+    camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
+    dlt_window: int = 10  # frames either side pooled by the pairs' least-squares homography
+    kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
+    kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit
+
+    @property
+    def length(self) -> int:
+        return self.t_obs + self.t_pred
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise DataError(f"the checkpoint's model config has unknown fields {unknown}")
+        return cls(**d)
+
+
+# name -> the fields that differ from ModelConfig's defaults
+MODELS: dict[str, dict[str, Any]] = {
+    "ost": {},
+    "ost-no-sde": {"sde": False},
+    "ost-no-mpe": {"mpe": False},
+    "ost-no-vpp": {"vpp": False},
+    "ost-no-opd": {"opd": False},
+    "ost-oracle": {"camera": "oracle"},
+    "rnn": {"arch": "seq", "seq": "rnn"},
+    "lstm": {"arch": "seq", "seq": "lstm"},
+    "gru": {"arch": "seq", "seq": "gru"},
+    "transformer": {"arch": "seq", "seq": "transformer"},
+    "transformer-2stage": {"arch": "seq", "seq": "transformer", "two_stage": True},
+    "lstm-2stage": {"arch": "seq", "seq": "lstm", "two_stage": True},
+    "kalman-transformer": {"arch": "kalman-seq", "seq": "transformer"},
+    "cv": {"arch": "cv"},
+}
+
+
+def model_config(name: str, **overrides: Any) -> ModelConfig:
+    """The named model's config with ``overrides`` (e.g. ``t_obs``, ``d_model``)."""
+    if name not in MODELS:
+        raise DataError(f"unknown model {name!r}; use one of: {', '.join(MODELS)}")
+    return ModelConfig(name=name, **{**MODELS[name], **overrides})

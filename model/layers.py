@@ -1,0 +1,173 @@
+"""Building blocks shared by the OST model and the baselines.
+
+Sequences are ``batch_first``: ``(B, T, C)``. Image points and world positions are in the
+data's unit-free coordinates (:mod:`model.data`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+SEQ_KINDS = ("transformer", "rnn", "lstm", "gru")
+
+
+class PositionalEncoding(nn.Module):
+    """Sinusoidal encoding of the frame index added to ``(B, T, d)`` features."""
+
+    def __init__(self, d: int, max_len: int = 2048):
+        super().__init__()
+        pos = torch.arange(max_len).unsqueeze(1)
+        div = torch.exp(torch.arange(0, d, 2) * (-math.log(10000.0) / d))
+        pe = torch.zeros(max_len, d)
+        pe[:, 0::2] = torch.sin(pos * div)
+        pe[:, 1::2] = torch.cos(pos * div)[:, : d // 2]
+        self.register_buffer("pe", pe, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.pe[: x.shape[1]]
+
+
+class SeqEncoder(nn.Module):
+    """``(B, T, d) -> (B, T, d)``: a ``batch_first`` transformer encoder (positional
+    encoding over time) or an RNN/LSTM/GRU."""
+
+    def __init__(self, kind: str, d: int, layers: int, heads: int, dropout: float):
+        super().__init__()
+        if kind not in SEQ_KINDS:
+            raise ValueError(f"unknown sequence model {kind!r}; use one of {SEQ_KINDS}")
+        self.kind = kind
+        if kind == "transformer":
+            self.pe = PositionalEncoding(d)
+            layer = nn.TransformerEncoderLayer(
+                d, heads, 2 * d, dropout, batch_first=True, norm_first=True
+            )
+            self.net = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        else:
+            rnn = {"rnn": nn.RNN, "lstm": nn.LSTM, "gru": nn.GRU}[kind]
+            self.net = rnn(d, d, layers, batch_first=True, dropout=dropout if layers > 1 else 0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.kind == "transformer":
+            return self.net(self.pe(x))
+        return self.net(x)[0]
+
+
+class Seq2Seq(nn.Module):
+    """``(B, T_in, c_in) -> (B, T_out, c_out)``: input layer, encoder over ``T_in`` frames, a
+    linear map along time to ``T_out`` frames, decoder over those, output layer (the fully
+    connected layers before and after the sequence model of the paper's modules)."""
+
+    def __init__(
+        self,
+        kind: str,
+        c_in: int,
+        c_out: int,
+        t_in: int,
+        t_out: int,
+        d: int = 64,
+        layers: int = 2,
+        heads: int = 4,
+        dropout: float = 0.0,
+        zero_out: bool = False,
+    ):
+        super().__init__()
+        self.inp = nn.Sequential(nn.Linear(c_in, d), nn.GELU(), nn.Linear(d, d))
+        self.enc = SeqEncoder(kind, d, layers, heads, dropout)
+        self.time = nn.Linear(t_in, t_out) if t_in != t_out else nn.Identity()
+        self.dec = SeqEncoder(kind, d, 1, heads, dropout) if t_in != t_out else nn.Identity()
+        self.out = nn.Linear(d, c_out)
+        if zero_out:  # start as "no correction" where the output is a residual
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.enc(self.inp(x))
+        h = self.time(h.transpose(1, 2)).transpose(1, 2)
+        return self.out(self.dec(h))
+
+
+def fill_gaps(x: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """``x`` (..., T, C) with invalid frames (``ok`` (..., T) False) held from the last
+    valid frame (the first valid one before it); all-invalid tracks stay 0."""
+    T = x.shape[-2]
+    t = torch.arange(T, device=x.device).expand(ok.shape)
+    fwd = torch.where(ok, t, torch.full_like(t, -1)).cummax(dim=-1).values
+    bwd = torch.where(ok, t, torch.full_like(t, T)).flip(-1).cummin(dim=-1).values.flip(-1)
+    idx = torch.where(fwd >= 0, fwd, bwd).clamp(0, T - 1)
+    out = torch.gather(x, -2, idx.unsqueeze(-1).expand(x.shape))
+    return torch.where(ok.any(-1, keepdim=True).unsqueeze(-1), out, torch.zeros_like(out))
+
+
+class PairEncoder(nn.Module):
+    """Per frame, the set of in-sight (sensor, visual) pairs -> one ``d`` vector: a shared
+    MLP on each pair ``[gps, vis]`` and a masked mean over agents (order-free, any count),
+    with the pair count. ``(B, A, T, 2) x 2, (B, A, T) -> (B, T, d)``."""
+
+    def __init__(self, d: int):
+        super().__init__()
+        self.phi = nn.Sequential(nn.Linear(4, d), nn.GELU(), nn.Linear(d, d))
+        self.out = nn.Linear(d + 1, d)
+
+    def forward(self, gps: torch.Tensor, vis: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        f = self.phi(torch.cat([gps, vis], -1)) * ok.unsqueeze(-1)
+        n = ok.sum(1).unsqueeze(-1).float()  # (B, T, 1)
+        pooled = f.sum(1) / n.clamp(min=1)
+        return self.out(torch.cat([pooled, torch.log1p(n)], -1))
+
+
+def project(
+    H: torch.Tensor, s: torch.Tensor, eps: float = 1e-3, bound: float = 8.0
+) -> torch.Tensor:
+    """The Vision-Positioning Projection: ground points ``s`` (..., T, 2) through
+    homographies ``H`` (..., T, 3, 3), with the perspective divide; the depth is kept at
+    least ``eps`` in size, and coordinates beyond ``bound / 2`` units are squashed smoothly
+    towards ``±bound`` (exact below; a point near the horizon cannot blow up the loss)."""
+    sh = torch.cat([s, torch.ones_like(s[..., :1])], -1)
+    q = (H @ sh.unsqueeze(-1)).squeeze(-1)
+    w = q[..., 2:]
+    w = torch.where(w >= 0, w.clamp(min=eps), w.clamp(max=-eps))
+    p = q[..., :2] / w
+    k = bound / 2
+    a = p.abs()
+    soft = k + k * torch.tanh((a - k) / k)
+    return torch.where(a <= k, p, torch.sign(p) * soft)
+
+
+def dlt_homography(
+    gps: torch.Tensor, vis: torch.Tensor, ok: torch.Tensor, half_window: int = 10
+) -> torch.Tensor:
+    """Least-squares ground-plane homographies from in-sight pairs, one per frame, pooling
+    the pairs of frames ``t - half_window .. t + half_window``: the eigenvector of the
+    smallest eigenvalue of the DLT system ``sum a a^T`` (9 x 9), signed so that the pairs'
+    mean depth is positive, Frobenius norm 1. ``(B, A, T, 2) x 2, (B, A, T) -> (B, T, 3, 3)``;
+    not differentiated (a feature)."""
+    with torch.no_grad():
+        x, y = gps[..., 0].double(), gps[..., 1].double()
+        u, v = vis[..., 0].double(), vis[..., 1].double()
+        one, zero = torch.ones_like(x), torch.zeros_like(x)
+        a1 = torch.stack([x, y, one, zero, zero, zero, -u * x, -u * y, -u], -1)
+        a2 = torch.stack([zero, zero, zero, x, y, one, -v * x, -v * y, -v], -1)
+        w = ok.double()[..., None, None]
+        M = ((a1.unsqueeze(-1) * a1.unsqueeze(-2)) + (a2.unsqueeze(-1) * a2.unsqueeze(-2))) * w
+        M = M.sum(1)  # (B, T, 9, 9)
+        T = M.shape[1]
+        cs = torch.cat([torch.zeros_like(M[:, :1]), M.cumsum(1)], 1)
+        t = torch.arange(T, device=M.device)
+        lo, hi = (t - half_window).clamp(min=0), (t + half_window + 1).clamp(max=T)
+        M = cs[:, hi] - cs[:, lo]
+        M = M + 1e-9 * torch.eye(9, dtype=M.dtype, device=M.device)
+        h = torch.linalg.eigh(M).eigenvectors[..., 0]  # (B, T, 9)
+        H = h.reshape(*h.shape[:-1], 3, 3)
+        sh = torch.stack([x, y, one], -1)  # (B, A, T, 3)
+        depth = torch.einsum("btj,batj->bat", H[:, :, 2], sh)
+        sign = torch.sign((depth * ok.double()).sum(1)).unsqueeze(-1).unsqueeze(-1)
+        H = H * torch.where(sign == 0, torch.ones_like(sign), sign)
+        return H.float()
+
+
+def normalise_h(H: torch.Tensor) -> torch.Tensor:
+    """Homographies (..., 3, 3) scaled to Frobenius norm 1."""
+    return H / H.flatten(-2).norm(dim=-1).clamp(min=1e-8)[..., None, None]

@@ -1,0 +1,43 @@
+"""What every model returns, and the training objective L_denoise + L_pred (§4)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from model.data import Batch
+
+
+class Output(NamedTuple):
+    """A model's answer for the out-of-sight agents, unit image coordinates.
+
+    ``denoised`` (B, O, T_obs, 2): the projected denoised trajectory over the observed
+    frames (MSE-D); ``full`` (B, O, L, 2): the decoder's trajectory over the whole window
+    (its last ``T_pred`` frames are the prediction, MSE-P); ``positions`` (B, O, T_obs, 2) the
+    denoised sensor track in unit world coordinates, or None where a model has none.
+    """
+
+    denoised: torch.Tensor
+    full: torch.Tensor
+    positions: torch.Tensor | None
+
+    def future(self, t_obs: int) -> torch.Tensor:
+        return self.full[:, :, t_obs:]
+
+
+def masked_mse(pred: torch.Tensor, truth: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """Mean over valid points and coordinates of ``(pred - truth)^2``; ``ok`` (..., T)."""
+    w = ok.unsqueeze(-1).to(pred.dtype)
+    return (((pred - truth) ** 2) * w).sum() / (w.sum() * pred.shape[-1]).clamp(min=1)
+
+
+def losses(out: Output, b: Batch) -> dict[str, torch.Tensor]:
+    """``denoise``: L2 between the projected observed trajectory and the hidden visual
+    truth (Eq. L_Denoise); ``pred``: L2 over the whole window (Eq. L_Pred, as the public
+    code, all ``L`` frames); ``loss`` their sum."""
+    To = b.t_obs
+    ok = b.out_vis_ok & b.out_agent.unsqueeze(-1)
+    d = masked_mse(out.denoised, b.out_vis[:, :, :To], ok[:, :, :To])
+    p = masked_mse(out.full, b.out_vis, ok)
+    return {"loss": d + p, "denoise": d, "pred": p}

@@ -1,0 +1,145 @@
+"""The OST model (paper §4), module by module.
+
+For each out-of-sight agent ``A_o`` of a window, from its noisy sensor track ``S`` over the
+``T_obs`` observed frames and the in-sight agents' (sensor, visual) pairs:
+
+1. **Sensor Denoising Encoder** (SDE, §4.1): ``S_hat = E_denoise(S)``, a transformer between
+   two fully connected layers, as a residual on the (gap-filled) track.
+2. **Mapping Parameters Estimator** (MPE, §4.4): ``M^{t_s:t_e} = E_mpe(V_i, S_i, ...)``, one
+   camera-matrix embedding per frame from the in-sight pairs: per frame, a set encoder over
+   the pairs (any number, masked) and the pairs' least-squares ground-plane homography are
+   one token; a transformer over the frames corrects that homography. ``M`` is a 3 x 3 map
+   of ground points (the height is constant, §4.3) to image points.
+3. **Vision-Positioning Projection** (VPP, §4.3): ``V = M · [S_hat, 1]`` with the
+   perspective divide, per frame: the denoised, projected observed trajectory (MSE-D).
+4. **Out-of-Sight Prediction Decoder** (OPD, §4.6): ``D_pred(V)``, a transformer from the
+   projected observed frames to the whole window's visual trajectory (MSE-P on the future).
+
+Losses (:func:`model.objective.losses`): ``L_denoise`` on ``V`` against the hidden visual
+truth over the observed frames, ``L_pred`` over the window. Ablations (``ModelConfig``):
+``sde=False`` projects the noisy track, ``mpe=False`` uses one learned matrix for every
+window and frame, ``vpp=False`` replaces the projection by an MLP on ``[S_hat, M]``,
+``opd=False`` extrapolates ``V`` with a linear map along time; ``camera="oracle"`` uses the
+true ``P`` (sim only) instead of the MPE.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+from model.data import Batch
+from model.layers import (
+    PairEncoder,
+    Seq2Seq,
+    SeqEncoder,
+    dlt_homography,
+    fill_gaps,
+    normalise_h,
+    project,
+)
+from model.objective import Output
+
+
+class SensorDenoisingEncoder(nn.Module):
+    """``S`` (N, T, 2) unit metres and its validity (N, T) -> ``S_hat`` (N, T, 2)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.net = Seq2Seq(
+            "transformer", 3, 2, cfg.t_obs, cfg.t_obs, cfg.d_model, cfg.layers, cfg.heads,
+            cfg.dropout, zero_out=True,
+        )  # fmt: skip
+
+    def forward(self, s: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        return s + self.net(torch.cat([s, ok.unsqueeze(-1).to(s.dtype)], -1))
+
+
+class MappingParametersEstimator(nn.Module):
+    """In-sight pairs ``(B, A, T, 2)`` sensor and visual, valid ``(B, A, T)`` -> the camera
+    matrix embedding ``M`` (B, T, 3, 3), Frobenius norm 1 per frame."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        d = cfg.d_model
+        self.window = cfg.dlt_window
+        self.pairs = PairEncoder(d)
+        self.inp = nn.Linear(d + 9, d)
+        self.enc = SeqEncoder("transformer", d, cfg.layers, cfg.heads, cfg.dropout)
+        self.out = nn.Linear(d, 9)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, gps: torch.Tensor, vis: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+        h0 = dlt_homography(gps, vis, ok, self.window)  # (B, T, 3, 3)
+        tok = torch.cat([self.pairs(gps, vis, ok), h0.flatten(-2)], -1)
+        delta = self.out(self.enc(self.inp(tok))).unflatten(-1, (3, 3))
+        return normalise_h(h0 + delta)
+
+
+class OSTModel(nn.Module):
+    """The full model; ``forward(batch) -> Output`` (unit coordinates)."""
+
+    trainable = True
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        To, L, d = cfg.t_obs, cfg.length, cfg.d_model
+        self.sde = SensorDenoisingEncoder(cfg) if cfg.sde else None
+        if cfg.camera not in ("learned", "oracle"):
+            raise ValueError(f"camera must be learned or oracle, got {cfg.camera!r}")
+        self.mpe = MappingParametersEstimator(cfg) if cfg.mpe else None
+        # w/o MPE: one matrix for every window and frame (initially the identity).
+        self.fixed_m = nn.Parameter(torch.eye(3)) if not cfg.mpe else None
+        self.no_vpp = (
+            nn.Sequential(
+                nn.Linear(2 + 9, d), nn.GELU(), nn.Linear(d, d), nn.GELU(), nn.Linear(d, 2)
+            )
+            if not cfg.vpp
+            else None
+        )
+        if cfg.opd:
+            self.opd = Seq2Seq(
+                "transformer", 5, 2, To, L, d, cfg.layers, cfg.heads, cfg.dropout, zero_out=True
+            )
+        else:
+            self.opd = nn.Linear(To, L)  # along time, per coordinate; starts as "hold last"
+            with torch.no_grad():
+                self.opd.weight.zero_()
+                self.opd.weight[:To, :].copy_(torch.eye(To))
+                self.opd.weight[To:, To - 1] = 1.0
+                self.opd.bias.zero_()
+
+    def camera(self, b: Batch) -> torch.Tensor:
+        """``M`` (B, T_obs, 3, 3) for each window's observed frames."""
+        To = b.t_obs
+        if self.cfg.camera == "oracle":
+            return normalise_h(b.H[:, :To])
+        if self.mpe is None:
+            return normalise_h(self.fixed_m).expand(b.size, To, 3, 3)
+        ok = b.in_gps_ok[:, :, :To] & b.in_vis_ok[:, :, :To] & b.in_agent.unsqueeze(-1)
+        return self.mpe(b.in_gps[:, :, :To], b.in_vis[:, :, :To], ok)
+
+    def forward(self, b: Batch) -> Output:
+        To, L = b.t_obs, self.cfg.length
+        B, O = b.out_gps.shape[:2]
+        gok = b.out_gps_ok[:, :, :To]
+        s = fill_gaps(b.out_gps[:, :, :To], gok)  # (B, O, To, 2)
+        if self.sde is not None:  # 1. SDE
+            s_hat = self.sde(s.flatten(0, 1), gok.flatten(0, 1)).unflatten(0, (B, O))
+        else:
+            s_hat = s
+        M = self.camera(b).unsqueeze(1).expand(B, O, To, 3, 3)  # 2. MPE
+        if self.no_vpp is None:  # 3. VPP
+            v = project(M, s_hat)
+        else:
+            v = self.no_vpp(torch.cat([s_hat, M.flatten(-2)], -1))
+        if self.cfg.opd:  # 4. OPD, a residual on "observed frames, then hold the last"
+            hold = torch.cat([v, v[:, :, -1:].expand(B, O, L - To, 2)], 2)
+            x = torch.cat([v, s_hat, gok.unsqueeze(-1).to(v.dtype)], -1)
+            full = hold + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
+        else:
+            full = self.opd(v.transpose(-1, -2)).transpose(-1, -2)
+        return Output(denoised=v, full=full, positions=s_hat)

@@ -1,0 +1,140 @@
+"""Every model's contract on hand-made batches, the geometry they rest on, the Kalman
+smoother against filterpy, and the OST loss falling on a small sim set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_model_support import T_OBS, T_PRED, hand_batch, sim_dataset
+
+from model import kalman
+from model.baselines import build_model
+from model.config import MODELS, ModelConfig, model_config
+from model.layers import dlt_homography, fill_gaps, project
+from model.objective import losses
+
+TINY = {"t_obs": 6, "t_pred": 4, "d_model": 16, "layers": 1, "heads": 2}
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_every_model_answers_with_the_shapes_of_the_contract(name):
+    torch.manual_seed(0)
+    b = hand_batch(noise=0.01)
+    model = build_model(model_config(name, **TINY))
+    out = model(b)
+    B, O = b.out_gps.shape[:2]
+    assert out.denoised.shape == (B, O, 6, 2)
+    assert out.full.shape == (B, O, 10, 2)
+    assert out.future(6).shape == (B, O, 4, 2)
+    assert torch.isfinite(out.full).all() and torch.isfinite(out.denoised).all()
+    if out.positions is not None:
+        assert out.positions.shape == (B, O, 6, 2)
+    parts = losses(out, b)
+    assert torch.isfinite(parts["loss"])
+    d = {k: float(v.detach()) for k, v in parts.items()}
+    assert d["loss"] == pytest.approx(d["denoise"] + d["pred"])
+    if model.trainable:
+        parts["loss"].backward()
+        grads = [p.grad for p in model.parameters() if p.grad is not None]
+        assert grads and any(float(g.abs().sum()) > 0 for g in grads)
+
+
+def test_padding_agents_change_nothing():
+    """A padded in-sight slot (in_agent False) may hold anything."""
+    torch.manual_seed(0)
+    model = build_model(model_config("ost", **TINY)).eval()
+    b = hand_batch()
+    out1 = model(b)
+    b.in_gps[1, -1] = 123.0
+    b.in_vis[1, -1] = -55.0
+    out2 = model(b)
+    torch.testing.assert_close(out1.full, out2.full)
+
+
+def test_the_oracle_projects_clean_positions_onto_the_visual_truth_before_training():
+    # SDE starts as the identity (zero-initialised residual), so with clean GPS and the
+    # true camera the denoised projection is the truth and L_denoise is 0.
+    b = hand_batch(noise=0.0)
+    out = build_model(model_config("ost-oracle", **TINY))(b)
+    ok = b.out_agent
+    torch.testing.assert_close(out.denoised[ok], b.out_vis[:, :, :6][ok], atol=1e-5, rtol=0)
+    # ... and the decoder starts as "hold the last projected point".
+    torch.testing.assert_close(out.full[:, :, 6:], out.denoised[:, :, -1:].expand(-1, -1, 4, -1))
+
+
+def test_dlt_recovers_a_perspective_camera_from_four_or_more_pairs():
+    H = np.array([[0.5, 0.1, 0.3], [0.02, 0.4, 0.5], [0.1, 0.05, 1.0]])
+    b = hand_batch(A=5, H=H)
+    ok = b.in_agent.unsqueeze(-1).expand(-1, -1, b.in_gps.shape[2])
+    Hd = dlt_homography(b.in_gps, b.in_vis, ok, half_window=0)
+    p = project(Hd.unsqueeze(1).expand(-1, 2, -1, -1, -1), b.out_gps)
+    torch.testing.assert_close(p, b.out_vis, atol=1e-4, rtol=0)
+
+
+def test_projection_divides_by_depth():
+    H = torch.tensor([[2.0, 0, 0], [0, 2.0, 0], [0, 0, 4.0]])  # (x, y) -> (x/2, y/2)
+    s = torch.tensor([[1.0, -3.0]])
+    torch.testing.assert_close(project(H.expand(1, 3, 3), s), torch.tensor([[0.5, -1.5]]))
+
+
+def test_fill_gaps_holds_the_last_valid_fix_and_back_fills_the_start():
+    x = torch.tensor([[[0.0], [1.0], [2.0], [3.0], [4.0]]])
+    ok = torch.tensor([[False, True, False, False, True]])
+    assert fill_gaps(x, ok)[0, :, 0].tolist() == [1.0, 1.0, 1.0, 1.0, 4.0]
+    assert fill_gaps(x, torch.zeros_like(ok))[0, :, 0].tolist() == [0.0] * 5
+
+
+def test_kalman_smoother_matches_filterpy():
+    from filterpy.kalman import KalmanFilter
+
+    g = np.random.default_rng(1)
+    T, q, r = 25, 1e-3, 0.05
+    truth = np.cumsum(g.normal(0, 0.1, (T, 2)), 0)
+    z = truth + g.normal(0, np.sqrt(r), (T, 2))
+    ok = np.ones(T, bool)
+    ok[[3, 4, 10]] = False
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.F, kf.H = kalman.F.copy(), kalman.H.copy()
+    kf.Q, kf.R = kalman.process_noise(q), r * np.eye(2)
+    x0, P0 = kalman.initial_state(z[None], ok[None], r)
+    kf.x, kf.P = x0[0].copy(), P0[0].copy()
+    # filterpy's batch_filter predicts before its first update; ours does not predict at
+    # frame 0, so hand filterpy the state one step back.
+    kf.x = np.linalg.solve(kalman.F, kf.x)
+    kf.P = np.linalg.solve(kalman.F, (kf.P - kf.Q)) @ np.linalg.inv(kalman.F).T
+    zs = [z[t] if ok[t] else None for t in range(T)]
+    mu, cov, _, _ = kf.batch_filter(zs)
+    xs, _, _, _ = kf.rts_smoother(mu, cov)
+    ours = kalman.smooth(z[None], ok[None], q, r)[0]
+    np.testing.assert_allclose(ours, xs[:, :2], atol=1e-8)
+
+
+def test_config_round_trips_and_rejects_unknown_fields():
+    cfg = model_config("ost-no-mpe", t_obs=7)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(Exception, match="unknown fields"):
+        ModelConfig.from_dict({**cfg.to_dict(), "bogus": 1})
+    with pytest.raises(Exception, match="unknown model"):
+        model_config("nope")
+
+
+def test_ost_loss_falls_on_a_small_sim_set(tmp_path_factory):
+    from model.data import Collate, DataConfig, open_data
+
+    root = sim_dataset(tmp_path_factory.getbasetemp())
+    cfg = DataConfig(spec=f"sim:{root}", t_obs=T_OBS, t_pred=T_PRED, stride=5)
+    ds = open_data(cfg, "train")
+    assert len(ds) >= 4
+    torch.manual_seed(0)
+    model = build_model(model_config("ost", t_obs=T_OBS, t_pred=T_PRED, d_model=32, layers=1))
+    batch = Collate(T_OBS)([ds[k] for k in range(min(len(ds), 16))])
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = float(losses(model(batch), batch)["loss"].detach())
+    for _ in range(40):
+        opt.zero_grad()
+        loss = losses(model(batch), batch)["loss"]
+        loss.backward()
+        opt.step()
+    last = float(losses(model(batch), batch)["loss"].detach())
+    assert last < 0.5 * first, (first, last)
