@@ -1,3 +1,7 @@
-"""OST-Sim's models (planned): the OST model (sensor denoising encoder, mapping-parameter
-estimator, vision-positioning projection, prediction decoder), baselines and the paper's
-metrics, trained on simgen datasets. Not implemented yet."""
+"""OST-Sim's models: the OST model (sensor denoising encoder, mapping parameters estimator,
+vision-positioning projection, prediction decoder; :mod:`model.ost`), baselines
+(:mod:`model.baselines`) and the paper's metrics (:mod:`model.metrics`), trained on simgen
+windows or the public Vi-Fi/JRDB pickles (:mod:`model.data`, :mod:`model.real`).
+
+Entry points: ``python -m model.train`` and ``python -m model.evaluate``.
+"""

@@ -1,0 +1,70 @@
+"""Run a model over a loader and score it with the paper's metrics (:mod:`model.metrics`).
+
+Metrics are taken over the whole set at once (not averaged per batch), in pixels (and
+metres for the world-frame error), after inverting each window's normalisation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from model import metrics
+from model.data import Batch
+from model.objective import losses
+
+
+def _tracks(x: torch.Tensor, agent: torch.Tensor) -> np.ndarray:
+    """(B, O, ...) -> (n real agents, ...) float64 numpy."""
+    return x[agent].detach().cpu().double().numpy()
+
+
+@torch.no_grad()
+def evaluate(
+    model: nn.Module,
+    batches: Iterable[Batch],
+    device: torch.device | str = "cpu",
+    units: str = "px",
+) -> dict[str, Any]:
+    """Scores of ``model`` on every out-of-sight agent of ``batches``: SUM, MSE-D, MSE-P
+    (``units``), ADE, FDE, ATE-RMSE, RPE-RMSE (pixels), ``world_m`` (metres, where the data
+    has the exact track and the model a denoised one), ``loss`` (the training objective,
+    unit coordinates), ``windows``, ``agents`` and ``seconds``."""
+    model.eval()
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("d", "dt", "dm", "f", "ft", "fm")}
+    world: list[np.ndarray] = []
+    loss_sum, n_windows, t0 = 0.0, 0, time.perf_counter()
+    for b in batches:
+        b = b.to(device)
+        out = model(b)
+        loss_sum += float(losses(out, b)["loss"]) * b.size
+        n_windows += b.size
+        To, agent = b.t_obs, b.out_agent
+        ok = b.out_vis_ok
+        truth = b.pixels(b.out_vis)
+        parts["d"].append(_tracks(b.pixels(out.denoised), agent))
+        parts["dt"].append(_tracks(truth[:, :, :To], agent))
+        parts["dm"].append(_tracks(ok[:, :, :To], agent).astype(bool))
+        parts["f"].append(_tracks(b.pixels(out.future(To)), agent))
+        parts["ft"].append(_tracks(truth[:, :, To:], agent))
+        parts["fm"].append(_tracks(ok[:, :, To:], agent).astype(bool))
+        if out.positions is not None and bool(b.out_pos_ok.any()):
+            pm = b.out_pos_ok[:, :, :To] & agent.unsqueeze(-1)
+            err = (b.metres(out.positions) - b.metres(b.out_pos[:, :, :To])).norm(dim=-1)
+            world.append(err[pm].cpu().numpy())
+    cat = {k: np.concatenate(v) if v else np.zeros((0, 1, 2)) for k, v in parts.items()}
+    scores = metrics.ost_scores(
+        cat["d"], cat["dt"], cat["f"], cat["ft"], cat["dm"], cat["fm"], units=units
+    )
+    w = np.concatenate(world) if world else np.zeros(0)
+    scores["world_m"] = float(w.mean()) if len(w) else float("nan")
+    scores["loss"] = loss_sum / max(n_windows, 1)
+    scores["windows"] = n_windows
+    scores["agents"] = int(len(cat["d"]))
+    scores["seconds"] = time.perf_counter() - t0
+    return scores
