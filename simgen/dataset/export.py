@@ -1,0 +1,116 @@
+"""A dataset's windows in the layouts the public OST code reads (``ost-pkl``, ``jrdb-pkl``).
+
+* ``ost-pkl`` (Vi-Fi's ``vifi_data.pkl``): a dict of window lists, keys ``video`` (the scene,
+  ``"scene<ID>"``), ``timestamp`` (the frames' times, s), ``bbx`` ``[L, N, 4]`` boxes
+  ``[left, top, height, width]`` pixels (-1 where the agent is not in sight), ``imu``
+  ``[L, N, 19]`` (zeros: simgen's IMU channels differ from Vi-Fi's 19), ``nearst_gps`` and
+  ``interl_gps`` ``[L, N, 2]``: the noisy fix in metres about the camera's position at the
+  window's first frame (the same fix in both; the dataset's noise model decides its rate;
+  a dropped fix holds the last one).
+* ``jrdb-pkl`` (JRDB's ``jrdb.pkl``): a tuple ``(boxes_2d, centres_3d)`` of window lists,
+  ``[L, N, 4]`` boxes ``[left, top, width, height]`` pixels (-1 where not in sight) and
+  ``[L, N, 3]`` the noisy fix (x, y) and the exact height, metres about the camera.
+
+The agents of a window are its in-sight and out-of-sight agents under the ``masked``
+protocol that are present at every frame of it, in agent-id order; ``agents`` keeps windows with
+at least that many and exports that many (the public loader uses only N = 3), 0 keeps all.
+Arrays are float32 torch tensors (``ost-pkl``, as the public file) or numpy (``jrdb-pkl``).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simgen.errors import SimgenError
+
+FORMATS = ("ost-pkl", "jrdb-pkl")
+
+
+def _hold(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """``x`` (L, N, 2) with invalid fixes (``ok`` (L, N) False) replaced by the last valid
+    one (the first valid one before it), as a nearest-held fix; no valid fix: 0."""
+    L = len(x)
+    t = np.arange(L)[:, None]
+    fwd = np.maximum.accumulate(np.where(ok, t, -1), axis=0)
+    bwd = np.minimum.accumulate(np.where(ok, t, L)[::-1], axis=0)[::-1]
+    idx = np.clip(np.where(fwd >= 0, fwd, bwd), 0, L - 1)
+    out = np.take_along_axis(x, idx[..., None], axis=0)
+    return np.where(ok.any(axis=0)[None, :, None], out, 0.0)
+
+
+def _window_arrays(w: Any, agents: int) -> dict[str, np.ndarray] | None:
+    """(L, N, ...) arrays of one window's agents, or None with fewer than ``agents``."""
+    groups = [(w.in_sight, w.in_sight.n), (w.out_of_sight, w.out_of_sight.n)]
+    ids = np.concatenate([g.agent_id[:n] for g, n in groups])
+    whole = np.concatenate([g.present[:, :n].all(axis=0) for g, n in groups])
+    order = np.argsort(ids.astype(str), kind="stable")
+    order = order[whole[order]]  # agents present at every frame (no gaps in the arrays)
+    if agents and len(order) < agents:
+        return None
+    if agents:
+        order = order[:agents]
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(g, name)[:, :n] for g, n in groups], axis=1)[:, order]
+
+    seen = cat("visible") & cat("visual_valid")
+    box = cat("box2d")
+    seen &= np.isfinite(box).all(-1)
+    x1, y1, x2, y2 = (box[..., k] for k in range(4))
+    origin = np.array([*w.ego_pose[0, :2], 0.0])
+    gps = _hold(cat("gps") - origin[:2], cat("gps_valid"))
+    z = cat("pos")[..., 2:] - origin[2]
+    fill = lambda a: np.where(seen[..., None], a, -1.0).astype(np.float32)  # noqa: E731
+    return {
+        "ltrb_hw": fill(np.stack([x1, y1, y2 - y1, x2 - x1], -1)),
+        "ltwh": fill(np.stack([x1, y1, x2 - x1, y2 - y1], -1)),
+        "gps": gps.astype(np.float32),
+        "centre": np.concatenate([gps, z], -1).astype(np.float32),
+    }
+
+
+def export(windows: Iterable[Any], fmt: str, out: str | os.PathLike, agents: int = 3) -> int:
+    """Write ``windows`` (:class:`~simgen.window_cut.Window`, masked protocol) to ``out`` in
+    layout ``fmt``; returns the number written. (The window index is the caller's, so that
+    this package does not import it: :mod:`simgen.export` builds it.)"""
+    if fmt not in FORMATS:
+        raise SimgenError(f"unknown export format {fmt!r}; use one of: {', '.join(FORMATS)}")
+    if agents < 0:
+        raise SimgenError(f"--agents must be >= 0, got {agents}")
+    rows = []
+    for w in windows:
+        arrs = _window_arrays(w, agents)
+        if arrs is not None:
+            rows.append((w, arrs))
+    if not rows:
+        raise SimgenError(
+            f"no window has {agents} or more agents present at every frame; pass --agents 0, "
+            "shorter windows or a larger dataset"
+        )
+    if fmt == "ost-pkl":
+        import torch  # the public pickle holds torch tensors; only this format needs torch
+
+        t = torch.from_numpy
+        blob: Any = {
+            "video": [f"scene{w.scene_id}" for w, _ in rows],
+            "timestamp": [w.time.tolist() for w, _ in rows],
+            "bbx": [t(a["ltrb_hw"]) for _, a in rows],
+            "imu": [torch.zeros((*a["gps"].shape[:2], 19)) for _, a in rows],
+            "nearst_gps": [t(a["gps"].copy()) for _, a in rows],
+            "interl_gps": [t(a["gps"].copy()) for _, a in rows],
+        }
+    else:
+        blob = ([a["ltwh"] for _, a in rows], [a["centre"] for _, a in rows])
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    with open(tmp, "wb") as f:
+        pickle.dump(blob, f, protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, out)
+    return len(rows)

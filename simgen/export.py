@@ -1,0 +1,58 @@
+"""``python -m simgen.export``: a dataset's windows as the public OST code's pickles.
+
+    python -m simgen.export data/sim --format ost-pkl --out vifi_like.pkl
+    python -m simgen.export data/sim --format jrdb-pkl --out jrdb_like.pkl --agents 0
+
+Layouts and choices: :mod:`simgen.dataset.export`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from simgen.dataset.export import FORMATS, export
+from simgen.errors import SimgenError, cli_errors
+from simgen.window_index import WindowIndex
+from simgen.windows import WindowConfig
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m simgen.export",
+        description="Write a dataset's windows in the Vi-Fi (ost-pkl) or JRDB (jrdb-pkl) "
+        "pickle layout that the public OST code reads.",
+    )
+    p.add_argument("dataset", type=Path, help="dataset folder made by simgen.generate")
+    p.add_argument("--format", required=True, choices=FORMATS, help="ost-pkl or jrdb-pkl")
+    p.add_argument("--out", type=Path, required=True, help="pickle file to write")
+    p.add_argument("--t-obs", type=int, default=100, help="observed frames (100)")
+    p.add_argument("--t-pred", type=int, default=100, help="predicted frames (100)")
+    p.add_argument("--stride", type=int, default=10, help="frames between window starts (10)")
+    p.add_argument(
+        "--agents", type=int, default=3,
+        help="agents per window: windows with fewer are left out (3, as the public loader); 0 keeps all",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the masked protocol's draws (0)")
+    p.add_argument("--index-dir", type=Path, default=None, help="where to keep the window index")
+    return p.parse_args(argv)
+
+
+@cli_errors
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride).validate()
+    index = WindowIndex(args.dataset, "masked", cfg, seed=args.seed, index_dir=args.index_dir)
+    if len(index) == 0:
+        raise SimgenError(
+            f"{args.dataset} has no masked window of {cfg.t_obs} + {cfg.t_pred} frames; "
+            "pass shorter --t-obs/--t-pred"
+        )
+    n = export((index[k] for k in range(len(index))), args.format, args.out, args.agents)
+    print(f"wrote {n} windows to {args.out} ({args.format})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
