@@ -68,7 +68,7 @@ def fit_homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
     A[0::2, 6:8], A[0::2, 8] = u[:, :1] * x, u[:, 0]
     A[1::2, 3:5], A[1::2, 5] = -x, -1
     A[1::2, 6:8], A[1::2, 8] = u[:, 1:] * x, u[:, 1]
-    _, sv, vt = np.linalg.svd(A)
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
     if sv[-2] < 1e-9 * sv[0]:
         return None
     H = np.linalg.inv(Td) @ vt[-1].reshape(3, 3) @ Ts

@@ -36,25 +36,42 @@ class Source(Protocol):
 class LazyEpisode(Sequence):
     """A replay episode: the index's windows ``ks``, cut from the cached shard when read."""
 
-    def __init__(self, index: WindowIndex, ks: np.ndarray):
-        self.index, self.ks = index, ks
+    def __init__(self, source: ReplaySource, ks: np.ndarray):
+        self.source, self.ks = source, ks
 
     def __len__(self) -> int:
         return len(self.ks)
 
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
-        return self.index[int(self.ks[j])]
+        return self.source.index[int(self.ks[j])]
 
 
 class ReplaySource:
     """Episodes over the scenes of one split of a dataset, through its window index.
 
-    An episode is one scene drawn uniformly at random; its windows are the index's usable
-    windows of that scene in start-frame order (starts ``stride`` frames apart, where a
-    start holds no usable window it is skipped).
+    An episode is one scene; its windows are the index's usable windows of that scene in
+    start-frame order (starts ``stride`` frames apart; a start with no usable window is
+    skipped). Scenes come shard by shard: the shards in a random order, each one's scenes in
+    a random order (all drawn from the env's ``np_random``), so that a shard is decoded once
+    per pass instead of once per episode (a shuffle buffer of one shard, as WebDataset's).
+    Pickling keeps the order and the position; the dataset is reopened on unpickling.
     """
 
     def __init__(self, cfg: EnvConfig):
+        self.cfg = cfg
+        self._open()
+        self.queue = np.zeros(0, dtype=np.int64)  # scene positions still to serve
+
+    def __getstate__(self) -> dict:
+        return {"cfg": self.cfg, "queue": self.queue}
+
+    def __setstate__(self, state: dict) -> None:
+        self.cfg = state["cfg"]
+        self._open()
+        self.queue = state["queue"]
+
+    def _open(self) -> None:
+        cfg = self.cfg
         root = Path(cfg.dataset).expanduser()
         try:
             self.dataset = Dataset(root)
@@ -92,13 +109,21 @@ class ReplaySource:
         sid = np.asarray(entries, dtype=np.int64)
         self.scene_ids, first = np.unique(sid, return_index=True)
         self._bounds = np.append(first, len(sid))
+        chunk = {s: r["chunk"] for r in self.dataset.shards for s in r["scene_ids"]}
+        self._shard = np.array([chunk[int(s)] for s in self.scene_ids], dtype=np.int64)
 
     def restart(self, rng: np.random.Generator) -> None:
-        """Nothing to restart: every choice is drawn per episode."""
+        """A new pass over the scenes, in an order drawn from ``rng``."""
+        self.queue = np.zeros(0, dtype=np.int64)
 
     def episode(self, rng: np.random.Generator) -> Sequence[Window]:
-        j = int(rng.integers(len(self.scene_ids)))
-        return LazyEpisode(self.index, np.arange(self._bounds[j], self._bounds[j + 1]))
+        if not len(self.queue):
+            parts = [np.flatnonzero(self._shard == c) for c in np.unique(self._shard)]
+            self.queue = np.concatenate(
+                [rng.permutation(parts[k]) for k in rng.permutation(len(parts))]
+            )
+        j, self.queue = int(self.queue[0]), self.queue[1:]
+        return LazyEpisode(self, np.arange(self._bounds[j], self._bounds[j + 1]))
 
     def close(self) -> None:
         pass

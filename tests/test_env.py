@@ -371,3 +371,38 @@ def test_sb3_subproc_vec_env_steps(dataset):
         assert reward.shape == (2,)
     finally:
         sub.close()
+
+
+def test_ego_frame_points_forward_and_left(dataset):
+    """Independent of the env's own maps: in the ego frame (x forward along the camera's
+    yaw, y to its left), a target in the image lies ahead (x > 0), and on the left half of
+    the image exactly when y > 0 (the camera looks along x; u grows to its right)."""
+    env = gym.make("OST-Urban-v0", config=replay(dataset, sensor_frame="ego")).unwrapped
+    checked = 0
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        W, H = info["image_size"]
+        uv, s = info["truth_center2d"], info["truth_sensor"]
+        ok = info["truth_valid"] & (uv[..., 0] > 0) & (uv[..., 0] < W)
+        ok &= np.abs(uv[..., 0] - W / 2) > 50  # clearly left or right of the centre
+        assert (s[ok][:, 0] > 0).all()
+        assert np.array_equal(s[ok][:, 1] > 0, uv[ok][:, 0] < W / 2)
+        checked += ok.sum()
+    assert checked > 20
+
+
+def test_fitted_camera_maps_exact_positions_near_their_projections(dataset):
+    """The map fitted from noisy in-sight pairs, applied to the targets' exact positions,
+    lands near their exact projections (the error left is the fixes' noise in the fit)."""
+    from ost_env.policies import FittedCamera
+
+    env = gym.make("OST-Urban-v0", config=replay(dataset))
+    fitted = FittedCamera(env)
+    errors = []
+    for seed in range(5):
+        obs, info = env.reset(seed=seed)
+        H, s, v = fitted.homography(obs), info["truth_sensor"], info["truth_valid"]
+        h = np.c_[s[v], np.ones(v.sum())] @ H.T
+        px = h[:, :2] / h[:, 2:] * info["image_size"]
+        errors.append(np.median(np.linalg.norm(px - info["truth_center2d"][v], axis=1)))
+    assert np.median(errors) < 300, errors  # px, in a 1280 x 720 image

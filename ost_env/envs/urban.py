@@ -30,7 +30,7 @@ import numpy as np
 from ost_env.config import EnvConfig, merge
 from ost_env.observe import encode
 from ost_env.reward import score
-from ost_env.sources import LazyEpisode, Source, make_source
+from ost_env.sources import Source, make_source
 from ost_env.spaces import action_space, action_to_pixels, observation_space
 from simgen.window_cut import Window
 
@@ -163,23 +163,7 @@ class UrbanEnv(gym.Env):
                 "a live OST env cannot be pickled or copied (it holds this process's libsumo "
                 "simulation); pickle a replay env (config={'dataset': PATH}) or make a new one"
             )
-        state = dict(self.__dict__)
-        state["_source"] = None
-        state["_source_config"] = None
-        ks = getattr(self._episode, "ks", None)
-        state["_episode"] = () if ks is None else ks
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        ks = state.pop("_episode")
-        self.__dict__.update(state)
-        self._episode = ()
-        if self.config.live:
-            return
-        self._check_source()
-        self._fresh = False
-        if len(ks):
-            self._episode = LazyEpisode(self._source.index, ks)
+        return dict(self.__dict__)  # a replay source pickles its order, not its dataset
 
 
 class UrbanNaturalEnv(UrbanEnv):
