@@ -188,17 +188,19 @@ def test_write_shard_reads_back(tmp_path, simulated):
 
 
 def test_write_shard_failure_leaves_no_shard(tmp_path, simulated, monkeypatch):
-    real = pq.write_table
+    import simgen.dataset.writer as writer
+
+    real = writer.write_parquet
     calls = []
 
-    def flaky(table, where, **kw):
+    def flaky(table, where):
         calls.append(where)
         if len(calls) == 3:  # the tracks file: write half of it, then fail (a full disk)
             Path(where).write_bytes(b"PAR1 half")
             raise OSError(28, "No space left on device")
-        return real(table, where, **kw)
+        return real(table, where)
 
-    monkeypatch.setattr(pq, "write_table", flaky)
+    monkeypatch.setattr(writer, "write_parquet", flaky)
     with pytest.raises(OSError):
         write_shard(tmp_path, 0, [simulated[0]])
     assert not [p for p in tmp_path.rglob("*") if p.is_file()], "a partial shard was left behind"

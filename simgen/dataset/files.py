@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -21,23 +22,46 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def scene_runs(table: pa.Table) -> list[int] | None:
+    """Row counts of the runs of equal ``scene_id`` in a per-frame table (frames, tracks),
+    or None for a table without frames (scenes) or whose scenes are not contiguous."""
+    if "frame" not in table.column_names or "scene_id" not in table.column_names:
+        return None
+    sid = table.column("scene_id").to_numpy()
+    if len(sid) == 0:
+        return None
+    starts = np.flatnonzero(np.diff(sid)) + 1
+    if len(np.unique(sid)) != len(starts) + 1:
+        return None  # a scene's rows in two places
+    return np.diff(np.concatenate([[0], starts, [len(sid)]])).tolist()
+
+
 def write_parquet(table: pa.Table, path: Path) -> None:
     """Write ``table`` with the project's Parquet settings (not atomic: see :func:`atomic_write`).
 
-    Dictionary encoding only for string columns (on floats it triples the time and grows the
-    file); statistics only on the join keys, where readers use them to skip row groups.
+    A per-frame table (frames, tracks) gets one row group per scene, so that a reader can
+    decode one scene without the rest of the shard (the ``scene_id`` statistics say which
+    group holds which scene). Dictionary encoding only for string columns (on floats it
+    triples the time and grows the file); statistics only on the join keys, where readers
+    use them to skip row groups.
     """
     strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
     keys = [c for c in ("scene_id", "frame", "agent_id") if c in table.column_names]
-    pq.write_table(
-        table,
-        path,
+    options = dict(
         compression="zstd",
         compression_level=1,
-        row_group_size=1 << 20,
         use_dictionary=strings,
         write_statistics=keys,
     )
+    runs = scene_runs(table)
+    if runs is None:
+        pq.write_table(table, path, row_group_size=1 << 20, **options)
+        return
+    with pq.ParquetWriter(path, table.schema, **options) as writer:
+        offset = 0
+        for n in runs:
+            writer.write_table(table.slice(offset, n), row_group_size=n)
+            offset += n
 
 
 def temporary_name(final: Path) -> Path:

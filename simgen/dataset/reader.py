@@ -13,9 +13,11 @@ One shard (one file per table) holds one chunk of scenes. Any Parquet reader rea
 ``tracks/*.parquet`` as one table; :class:`Dataset` checks each file against the manifest's
 checksum the first time it reads it.
 
-Random access: a shard is decoded once into numpy columns with each scene's row range
-(rows of a scene are contiguous), and kept in a small least-recently-used cache bounded
-by bytes, so a scene costs the same in shuffled order as in order once its shard is in.
+Random access: each scene of a shard has its own row group in the frames and tracks files
+(:mod:`simgen.dataset.groups`), so a scene is decoded alone, into numpy columns, and kept in
+a least-recently-used cache bounded by bytes: a scene costs the same in shuffled order as in
+order. Files without per-scene groups (made before simgen 0.3) are decoded a whole shard at
+a time into the same cache.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import pyarrow.parquet as pq
 
 from simgen.config import GeneratorConfig
 from simgen.dataset.files import sha256
+from simgen.dataset.groups import SceneGroups
 from simgen.dataset.manifest import read_manifest
 from simgen.dataset.schemas import (
     SCHEMAS,
@@ -75,6 +78,12 @@ class SceneRows:
     def extra_bytes(self) -> int:
         """Bytes of the stacked copies this scene keeps."""
         return sum(a.nbytes for a in self._stacks.values())
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the scene's own columns and stacked copies (for a scene read alone)."""
+        cols = [*self.frames.values(), *self.tracks.values()]
+        return sum(_nbytes(v) for v in cols) + self.extra_bytes
 
     @property
     def agent_id(self) -> np.ndarray:
@@ -164,6 +173,9 @@ class Dataset:
         camera = self.manifest["config"]["camera"]
         self._camera = (camera["near"], camera["far"], camera["max_occlusion"])
         self._cache: OrderedDict[int, _Shard] = OrderedDict()
+        self._scene_cache: OrderedDict[int, SceneRows] = OrderedDict()
+        self._groups: dict[str, SceneGroups | None] = {}
+        self._metas: dict[int, dict[int, dict[str, Any]]] = {}
 
     @property
     def shards(self) -> list[dict[str, Any]]:
@@ -192,8 +204,9 @@ class Dataset:
 
     @property
     def cached_bytes(self) -> int:
-        """Bytes of decoded shards held in the cache now."""
-        return sum(s.nbytes for s in self._cache.values())
+        """Bytes of decoded scenes and shards held in the cache now."""
+        scenes = sum(r.nbytes for r in self._scene_cache.values())
+        return scenes + sum(s.nbytes for s in self._cache.values())
 
     def __len__(self) -> int:
         return len(self.scene_ids)
@@ -202,13 +215,8 @@ class Dataset:
         for k in range(len(self)):
             yield self[k]
 
-    def _read(
-        self,
-        rel: str,
-        expected: dict[str, Any],
-        columns: list[str] | None = None,
-        as_dictionary: bool = False,
-    ) -> pa.Table:
+    def _read_check(self, rel: str, expected: dict[str, Any]) -> Path:
+        """The path of file ``rel``, checked to exist and (once) to match its checksum."""
         path = self.root / rel
         if not path.is_file():
             raise SimgenError(
@@ -221,6 +229,16 @@ class Dataset:
                     "rerun the generator with --resume to rebuild it"
                 )
             self._checked.add(rel)
+        return path
+
+    def _read(
+        self,
+        rel: str,
+        expected: dict[str, Any],
+        columns: list[str] | None = None,
+        as_dictionary: bool = False,
+    ) -> pa.Table:
+        path = self._read_check(rel, expected)
         try:
             names = pq.read_schema(path).names if as_dictionary else []
             table = pq.read_table(
@@ -260,10 +278,63 @@ class Dataset:
             return self._cache[chunk]
         shard = _Shard(self.shard_tables(rec, as_dictionary=True))
         self._cache[chunk] = shard
-        total = self.cached_bytes
-        while total > self.cache_bytes and len(self._cache) > 1:
-            total -= self._cache.popitem(last=False)[1].nbytes
+        self._evict()
         return shard
+
+    def _evict(self) -> None:
+        """Drop the least recently used scenes, then shards, down to ``cache_bytes`` (the
+        last one read always stays)."""
+        total = self.cached_bytes
+        while total > self.cache_bytes and len(self._scene_cache) + len(self._cache) > 1:
+            if self._scene_cache:
+                total -= self._scene_cache.popitem(last=False)[1].nbytes
+            else:
+                total -= self._cache.popitem(last=False)[1].nbytes
+
+    def _scene_groups(self, rec: dict[str, Any], name: str) -> SceneGroups | None:
+        rel = rec["files"][name]["path"]
+        if rel not in self._groups:
+            path = self.root / rel
+            self._read_check(rel, rec["files"][name])
+            try:
+                groups = SceneGroups.open(path, list(_STRINGS))
+            except (pa.ArrowInvalid, OSError) as exc:
+                raise SimgenError(
+                    f"shard {path} cannot be read ({str(exc).splitlines()[0]}); rerun the generator with --resume to rebuild it"
+                ) from None
+            if groups is not None and groups.num_rows != rec["files"][name]["rows"]:
+                raise SimgenError(
+                    f"shard {path} has {groups.num_rows} rows, the manifest says {rec['files'][name]['rows']}; rerun with --resume"
+                )
+            self._groups[rel] = groups
+        return self._groups[rel]
+
+    def _scene_alone(self, rec: dict[str, Any], scene_id: int) -> SceneRows | None:
+        """The scene decoded from its own row groups, or None if its files have none."""
+        frames_g, tracks_g = (self._scene_groups(rec, n) for n in ("frames", "tracks"))
+        if frames_g is None or tracks_g is None:
+            return None
+        chunk = rec["chunk"]
+        if chunk not in self._metas:
+            table = self._read(rec["files"]["scenes"]["path"], rec["files"]["scenes"])
+            self._metas[chunk] = {r["scene_id"]: r for r in table.to_pylist()}
+        meta = self._metas[chunk][scene_id]
+        tables = {}
+        for name, groups in (("frames", frames_g), ("tracks", tracks_g)):
+            try:
+                tables[name] = groups.read(scene_id)
+            except (pa.ArrowInvalid, OSError) as exc:
+                path = self.root / rec["files"][name]["path"]
+                raise SimgenError(
+                    f"shard {path} cannot be read ({str(exc).splitlines()[0]}); rerun the generator with --resume to rebuild it"
+                ) from None
+        frames, tracks = table_columns(tables["frames"]), table_columns(tables["tracks"])
+        for cols in (frames, tracks):
+            if np.any(np.diff(cols["frame"]) < 0):  # not written by simgen: frame order
+                order = np.argsort(cols["frame"], kind="stable")
+                cols.update({c: v[order] for c, v in cols.items()})
+        grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
+        return SceneRows(meta, frames, tracks, grid)
 
     def _record(self, scene_id: int) -> dict[str, Any]:
         if scene_id not in self._where:
@@ -272,7 +343,18 @@ class Dataset:
 
     def scene_rows(self, scene_id: int) -> SceneRows:
         """The rows of scene ``scene_id`` as numpy views (fast; what windows are cut from)."""
-        return self._shard(self._record(scene_id)).rows(scene_id)
+        rec = self._record(scene_id)
+        if scene_id in self._scene_cache:
+            self._scene_cache.move_to_end(scene_id)
+            return self._scene_cache[scene_id]
+        if rec["chunk"] in self._cache:
+            return self._shard(rec).rows(scene_id)
+        rows = self._scene_alone(rec, scene_id)
+        if rows is None:
+            return self._shard(rec).rows(scene_id)
+        self._scene_cache[scene_id] = rows
+        self._evict()
+        return rows
 
     def scene(self, scene_id: int) -> Scene:
         """The scene with this ``scene_id``."""
