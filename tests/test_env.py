@@ -406,3 +406,20 @@ def test_fitted_camera_maps_exact_positions_near_their_projections(dataset):
         px = h[:, :2] / h[:, 2:] * info["image_size"]
         errors.append(np.median(np.linalg.norm(px - info["truth_center2d"][v], axis=1)))
     assert np.median(errors) < 300, errors  # px, in a 1280 x 720 image
+
+
+def test_rgb_array_render_and_the_render_check(dataset):
+    env = gym.make("OST-Urban-v0", config=replay(dataset), render_mode="rgb_array")
+    env.reset(seed=0)
+    before = env.render()
+    env.step(env.action_space.sample())
+    after = env.render()
+    for picture in (before, after):
+        assert picture.dtype == np.uint8 and picture.shape == (400, 960, 3)
+        assert len(np.unique(picture.reshape(-1, 3), axis=0)) > 20  # something drawn
+    assert not np.array_equal(before, after)  # the action is drawn
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(env.unwrapped, skip_render_check=False)
+    with pytest.raises(gym.error.Error, match="render_mode"):
+        type(env.unwrapped)(config=replay(dataset), render_mode="ansi")

@@ -41,10 +41,13 @@ class UrbanEnv(gym.Env):
     Args:
         config: overrides of :func:`ost_env.config.default_config` (a dict; unknown keys
             and impossible values raise :class:`ost_env.config.ConfigError`).
-        render_mode: None (rendering is not implemented yet).
+        render_mode: None or ``"rgb_array"`` (:meth:`render` returns an H x W x 3 uint8
+            picture of the last scored window with the action over the ground truth, or of
+            the current window before the first step; see :mod:`ost_env.render`).
     """
 
-    metadata = {"render_modes": [], "render_fps": 1}
+    # One step moves the window by ``stride`` frames: 1 s at the defaults, so 1 frame/s.
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
     variant: dict[str, Any] = {}  # the registered id's options, under the user's config
 
     @classmethod
@@ -53,9 +56,12 @@ class UrbanEnv(gym.Env):
         return merge(EnvConfig(), cls.variant)
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
-        if render_mode is not None:
-            raise gym.error.Error(f"OST env: render_mode {render_mode!r} is not supported yet")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise gym.error.Error(
+                f"OST env: render_mode {render_mode!r} is not supported; use None or 'rgb_array'"
+            )
         self.render_mode = render_mode
+        self._scored: tuple[Window, np.ndarray] | None = None  # last scored window, action px
         self.config: EnvConfig = merge(self.default_config(), config)
         self._source: Source | None = None
         self._source_config: EnvConfig | None = None
@@ -104,6 +110,7 @@ class UrbanEnv(gym.Env):
             self._fresh = False
         self._episode = self._source.episode(self.np_random)
         self._j = 0
+        self._scored = None
         self._show(0)
         return self._obs, dict(self._truth)
 
@@ -130,6 +137,8 @@ class UrbanEnv(gym.Env):
             self.config.reward_scale,
         )
         reward = float(parts.pop("reward"))
+        if self.render_mode is not None:
+            self._scored = (self._episode[self._j], pred)
         scored = {"scored_scene_id": truth["scene_id"], "scored_t0": truth["t0"]}
         terminated = self._j + 1 >= len(self._episode)
         if terminated:  # the scored window again, as new arrays (callers keep what they get)
@@ -139,6 +148,18 @@ class UrbanEnv(gym.Env):
             self._j += 1
             self._show(self._j)
         return self._obs, reward, terminated, False, {**self._truth, **parts, **scored}
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: (400, 960, 3) uint8; None when ``render_mode`` is None."""
+        if self.render_mode is None:
+            return None
+        if self._obs is None:
+            raise gym.error.ResetNeeded("OST env: call reset() before render()")
+        from ost_env.render import render_window
+
+        if self._scored is not None:
+            return render_window(*self._scored)
+        return render_window(self.window)
 
     def close(self) -> None:
         if self._source is not None:
