@@ -7,7 +7,9 @@
   so the DLT fits the 3x3 ground homography that is that projection without it), applies it
   to the out-of-sight agents' fixes over the observed frames (gaps filled linearly) and to a
   constant-velocity continuation of them for the future.
-* :class:`Oracle`: the same tracks projected with the true camera (``expose_camera``).
+* :class:`KalmanFitted`: the same on Kalman-smoothed tracks (a constant-velocity RTS
+  smoother of every slot's fixes, in sight and out of sight).
+* :class:`Oracle`: the raw tracks projected with the true camera (``expose_camera``).
 
 ``python -m ost_env.policies --windows 100`` prints each policy's mean reward (see the README).
 Policies take the structured observation (``flat_obs`` off) of the env they were made for.
@@ -115,9 +117,13 @@ class FittedCamera:
         pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0)
         return fit_homography(obs["in_gps"][pair], obs["in_center"][pair])
 
+    def tracks(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Out-of-sight positions (B, L, 2) units over the window and which slots have any."""
+        return sensor_tracks(obs["out_gps"], obs["out_gps_valid"] > 0, self.cfg.length)
+
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg = self.cfg
-        tracks, has = sensor_tracks(obs["out_gps"], obs["out_gps_valid"] > 0, cfg.length)
+        tracks, has = self.tracks(obs)
         H = self.homography(obs)
         action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
         if H is None:
@@ -127,6 +133,73 @@ class FittedCamera:
             unit = h[..., :2] / h[..., 2:]
         action[has] = _to_action(unit[has], cfg.action_reach)
         return action
+
+
+def rts_smooth(
+    gps: np.ndarray, valid: np.ndarray, sigma: float, accel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity Kalman filter + Rauch-Tung-Striebel smoother of each slot's fixes.
+
+    ``gps`` (To, S, 2) units, ``valid`` (To, S); ``sigma`` the fixes' noise and ``accel`` the
+    acceleration noise, units and units per frame^2. Returns smoothed positions (To, S, 2)
+    (the input where a slot has no fix) and the final velocities (S, 2) units per frame.
+    """
+    To, S = valid.shape
+    F = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
+    G = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]])
+    Q = accel**2 * G @ G.T
+    Hm = np.eye(2, 4)
+    R = sigma**2 * np.eye(2)
+    out, vel = gps.astype(np.float64).copy(), np.zeros((S, 2))
+    for s in np.flatnonzero(valid.any(axis=0)):
+        first = int(np.argmax(valid[:, s]))
+        x = np.r_[gps[first, s], 0.0, 0.0]
+        P = np.diag([sigma**2, sigma**2, 1.0, 1.0])
+        xs, Ps, xp, Pp = [], [], [], []
+        for t in range(To):
+            if t > 0:
+                x, P = F @ x, F @ P @ F.T + Q
+            xp.append(x)
+            Pp.append(P)
+            if valid[t, s]:
+                K = P @ Hm.T @ np.linalg.inv(Hm @ P @ Hm.T + R)
+                x = x + K @ (gps[t, s] - Hm @ x)
+                P = (np.eye(4) - K @ Hm) @ P
+            xs.append(x)
+            Ps.append(P)
+        for t in range(To - 2, -1, -1):
+            C = Ps[t] @ F.T @ np.linalg.inv(Pp[t + 1])
+            xs[t] = xs[t] + C @ (xs[t + 1] - xp[t + 1])
+            Ps[t] = Ps[t] + C @ (Ps[t + 1] - Pp[t + 1]) @ C.T
+        track = np.array(xs)
+        out[:, s] = track[:, :2]
+        vel[s] = track[-1, 2:]
+    return out, vel
+
+
+class KalmanFitted(FittedCamera):
+    """:class:`FittedCamera` on Kalman-smoothed tracks: every slot's fixes (in sight and out
+    of sight) smoothed by :func:`rts_smooth` before the fit and the projection; the future
+    continues at the velocity fitted to the smoothed track's last frames."""
+
+    SIGMA_M = 3.0  # m, the fixes' noise assumed (phones ~4 m, vehicle GNSS 1-2 m)
+    ACCEL_M = 0.05  # m per frame^2 (0.5 m/s per second at 10 Hz)
+
+    def _smooth(self, gps: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        scale = self.cfg.gps_scale
+        return rts_smooth(gps, valid, self.SIGMA_M / scale, self.ACCEL_M / scale)
+
+    def homography(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
+        smooth, _ = self._smooth(obs["in_gps"], obs["in_gps_valid"] > 0)
+        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0)
+        return fit_homography(smooth[pair], obs["in_center"][pair])
+
+    def tracks(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        valid = obs["out_gps_valid"] > 0
+        smooth, _ = self._smooth(obs["out_gps"], valid)
+        has = valid.any(axis=0)
+        # the smoothed track at every observed frame, continued as sensor_tracks does
+        return sensor_tracks(smooth, np.repeat(has[None], len(valid), axis=0), self.cfg.length)
 
 
 class Oracle:
@@ -152,7 +225,12 @@ class Oracle:
         return action
 
 
-POLICIES = {"random": RandomPolicy, "fitted": FittedCamera, "oracle": Oracle}
+POLICIES = {
+    "random": RandomPolicy,
+    "fitted": FittedCamera,
+    "kalman": KalmanFitted,
+    "oracle": Oracle,
+}
 
 
 def evaluate(env: gym.Env, policy: Any, n_windows: int, seed: int = 0) -> dict[str, float]:
