@@ -438,3 +438,25 @@ def test_rgb_array_render_and_the_render_check(dataset):
         gym_check_env(env.unwrapped, skip_render_check=False)
     with pytest.raises(gym.error.Error, match="render_mode"):
         type(env.unwrapped)(config=replay(dataset), render_mode="ansi")
+
+
+def test_residual_action_wrapper(dataset):
+    from ost_env.policies import FittedCamera
+    from ost_env.wrappers import ResidualAction
+
+    config = replay(dataset)
+    wrapped = ResidualAction(gym.make("OST-Urban-v0", config=config))
+    plain = gym.make("OST-Urban-v0", config=config)
+    obs_w, _ = wrapped.reset(seed=3)
+    obs_p, _ = plain.reset(seed=3)
+    fitted = FittedCamera(plain)
+    zero = np.zeros(wrapped.action_space.shape, np.float32)
+    for _ in range(5):  # a zero residual is the fitted camera itself
+        obs_w, r_w, term, _, _ = wrapped.step(zero)
+        obs_p, r_p, *_ = plain.step(fitted(obs_p))
+        assert r_w == r_p
+        if term:
+            break
+    # the checkers see a wrapper: allowed for that reason, plus the shape advice above
+    allowed = {**ALLOWED, "different from the unwrapped": "ResidualAction wraps the env"}
+    check_both(wrapped, allowed)
