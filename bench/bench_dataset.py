@@ -30,8 +30,8 @@ def rate(n: int, seconds: float) -> str:
     return f"{n / seconds:8.0f} /s ({seconds / n * 1e3:6.2f} ms each)"
 
 
-def scenes_per_s(root: Path, order: np.ndarray) -> tuple[float, float]:
-    ds = Dataset(root)
+def scenes_per_s(root: Path, order: np.ndarray, cache: int) -> tuple[float, float]:
+    ds = Dataset(root, cache_bytes=cache)
     t = time.perf_counter()
     for k in order:
         ds[int(k)]
@@ -50,13 +50,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=10)
     ap.add_argument("--protocol", default="natural")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--cache-gib", type=float, default=1.0, help="Dataset cache_bytes in GiB (default 1)"
+    )
+    ap.add_argument(
+        "--windows", type=int, default=3000, help="windows read per timed pass (default 3000)"
+    )
     args = ap.parse_args(argv)
+    cache = int(args.cache_gib * (1 << 30))
     root = Path(args.dataset)
     n = len(Dataset(root))
     rng = np.random.default_rng(args.seed)
     print(f"dataset {root}: {n} scenes")
     for name, order in (("in order", np.arange(n)), ("shuffled", rng.permutation(n))):
-        cold, warm = scenes_per_s(root, order)
+        cold, warm = scenes_per_s(root, order, cache)
         print(f"Dataset[i] {name:8s}  cold {rate(n, cold)}   cached {rate(n, warm)}")
     cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride)
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,21 +77,31 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         WindowIndex(root, args.protocol, cfg, index_dir=tmp)
         print(f"WindowIndex load (stored file): {time.perf_counter() - t:.3f} s")
-        ks = rng.permutation(len(index))
-        reps = max(1, 5000 // max(1, len(ks)))
-        t = time.perf_counter()
-        for k in ks:
-            index[int(k)]
-        cold = time.perf_counter() - t
-        t = time.perf_counter()
-        for _ in range(reps):
-            for k in rng.permutation(len(index)):
-                index[int(k)]
-        warm = time.perf_counter() - t
-    if len(ks):
-        print(
-            f"windows shuffled   first pass {rate(len(ks), cold)}   cached {rate(reps * len(ks), warm)}"
+        index = WindowIndex(Dataset(root, cache_bytes=cache), args.protocol, cfg, index_dir=tmp)
+        m = min(args.windows, len(index))
+        # Fully shuffled: any window after any other. Scene-grouped: scenes in a random
+        # order, each one's windows together (what a streaming loader or the env does).
+        scene_of = np.array([index.entry(k)[0] for k in range(len(index))])
+        grouped = np.concatenate(
+            [
+                rng.permutation(np.flatnonzero(scene_of == s))
+                for s in rng.permutation(np.unique(scene_of))
+            ]
         )
+        for name, order in (
+            ("fully shuffled", rng.permutation(len(index))),
+            ("scene-grouped", grouped),
+        ):
+            t = time.perf_counter()
+            for k in order[:m]:
+                index[int(k)]
+            first = time.perf_counter() - t
+            t = time.perf_counter()
+            for k in order[:m]:
+                index[int(k)]
+            again = time.perf_counter() - t
+            print(f"windows {name:15s} first pass {rate(m, first)}   again {rate(m, again)}")
+        print(f"cache {index.dataset.cached_bytes / 2**30:.2f} GiB of {args.cache_gib:g} GiB")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak RSS {peak:.0f} MiB")
     return 0

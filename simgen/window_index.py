@@ -47,6 +47,7 @@ _FLOATS = ("x", "y", "z", "gps_x", "gps_y", "u", "v", "x1", "y1", "x2", "y2")
 _FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 11)}
 _VISUAL = slice(5, 11)
 _FLAGS = ("visible", "in_front", "gps_valid")
+_TRACK_COLUMNS = (*_FLOATS, *_FLAGS)  # what a window is cut from (the reader adds the keys)
 
 
 @dataclass(frozen=True)
@@ -306,7 +307,7 @@ class WindowIndex:
 
     def _cut(self, scene_id: int, t0: int, choice: Choice) -> Window:
         cfg = self.config
-        rows = self.dataset.scene_rows(scene_id)
+        rows = self.dataset.scene_rows(scene_id, _TRACK_COLUMNS)
         L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
         cols, slots = slot_columns(choice, cfg)
         tr, g = rows.tracks, rows.grid

@@ -69,12 +69,12 @@ def test_cache_is_bounded_by_bytes(tiny_dataset):
     ds[0], ds[2]
     both = ds.cached_bytes
     # Each scene has its own row groups, so scenes (not shards) are read and cached alone.
-    assert list(ds._scene_cache) == [0, 2] and not ds._cache and both > 0
+    assert list(ds._scene_cache) == [(0, None), (2, None)] and not ds._cache and both > 0
     one = Dataset(tiny_dataset, cache_bytes=both // 2 + 1)
     one[0], one[2]
-    assert list(one._scene_cache) == [2] and one.cached_bytes < both  # the older one dropped
+    assert list(one._scene_cache) == [(2, None)] and one.cached_bytes < both  # older dropped
     one[1]
-    assert list(one._scene_cache) == [1]  # least recently used goes first
+    assert list(one._scene_cache) == [(1, None)]  # least recently used goes first
     scene = one[1]
     for name in ("time", "P", "pos", "ego_pose"):  # a scene owns its arrays, not the cache's
         getattr(scene, name)[:] = -1.0
@@ -94,9 +94,9 @@ def test_least_recently_used_shard_goes_first(tmp_path):
     two = Dataset(root, cache_bytes=2 * probe.cached_bytes)
     for sid in (0, 1, 0, 2):
         two.scene(sid)
-    assert list(two._scene_cache) == [0, 2]  # 1 was the least recently used
+    assert [k for k, _ in two._scene_cache] == [0, 2]  # 1 was the least recently used
     two.scene(1)
-    assert list(two._scene_cache) == [2, 1]
+    assert [k for k, _ in two._scene_cache] == [2, 1]
     assert two.cached_bytes <= two.cache_bytes
 
 

@@ -137,7 +137,9 @@ def small_cfg(**camera) -> GeneratorConfig:
 @pytest.fixture(scope="module")
 def plain_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("yield") / "ds"
-    return out, run_generate([*SMALL, "--out", out])
+    # A stricter rule than the default (6 agents in sight), so that the run has scenes with
+    # and without a usable window whatever the traffic tuning.
+    return out, run_generate([*SMALL, "--set", "windows.min_in_sight=6", "--out", out])
 
 
 def test_reported_counts_equal_the_window_index_and_a_hand_count(plain_run, tmp_path):

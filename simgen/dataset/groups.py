@@ -47,9 +47,11 @@ class SceneGroups:
     def num_rows(self) -> int:
         return self.file.metadata.num_rows
 
-    def read(self, scene_id: int) -> pa.Table:
-        """The rows of ``scene_id`` (an empty table if the file holds none of them)."""
+    def read(self, scene_id: int, columns: list[str] | None = None) -> pa.Table:
+        """The rows of ``scene_id`` (an empty table if the file holds none of them), all
+        columns or those named."""
         g = self.groups.get(scene_id)
         if g is None:
-            return self.file.schema_arrow.empty_table()
-        return self.file.read_row_group(g)
+            empty = self.file.schema_arrow.empty_table()
+            return empty if columns is None else empty.select(columns)
+        return self.file.read_row_group(g, columns=columns)

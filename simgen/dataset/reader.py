@@ -50,6 +50,7 @@ from simgen.scene import Scene
 
 DEFAULT_CACHE_BYTES = 1 << 30  # decoded shards kept in memory (a 100-scene shard is ~100 MB)
 _STRINGS = ["agent_id", "agent_type"]  # read as dictionaries: 5x faster than plain strings
+_KEYS = ("scene_id", "frame", "agent_id", "agent_type")  # tracks columns every read keeps
 
 
 @dataclass
@@ -173,7 +174,10 @@ class Dataset:
         camera = self.manifest["config"]["camera"]
         self._camera = (camera["near"], camera["far"], camera["max_occlusion"])
         self._cache: OrderedDict[int, _Shard] = OrderedDict()
-        self._scene_cache: OrderedDict[int, SceneRows] = OrderedDict()
+        # (scene_id, tracks columns or None for all) -> decoded rows
+        self._scene_cache: OrderedDict[tuple[int, tuple[str, ...] | None], SceneRows] = (
+            OrderedDict()
+        )
         self._groups: dict[str, SceneGroups | None] = {}
         self._metas: dict[int, dict[int, dict[str, Any]]] = {}
 
@@ -309,8 +313,11 @@ class Dataset:
             self._groups[rel] = groups
         return self._groups[rel]
 
-    def _scene_alone(self, rec: dict[str, Any], scene_id: int) -> SceneRows | None:
-        """The scene decoded from its own row groups, or None if its files have none."""
+    def _scene_alone(
+        self, rec: dict[str, Any], scene_id: int, columns: tuple[str, ...] | None = None
+    ) -> SceneRows | None:
+        """The scene decoded from its own row groups (of the tracks table, ``columns`` and
+        the keys only, if given), or None if its files have none."""
         frames_g, tracks_g = (self._scene_groups(rec, n) for n in ("frames", "tracks"))
         if frames_g is None or tracks_g is None:
             return None
@@ -320,9 +327,10 @@ class Dataset:
             self._metas[chunk] = {r["scene_id"]: r for r in table.to_pylist()}
         meta = self._metas[chunk][scene_id]
         tables = {}
+        wanted = None if columns is None else list(dict.fromkeys((*_KEYS, *columns)))
         for name, groups in (("frames", frames_g), ("tracks", tracks_g)):
             try:
-                tables[name] = groups.read(scene_id)
+                tables[name] = groups.read(scene_id, wanted if name == "tracks" else None)
             except (pa.ArrowInvalid, OSError) as exc:
                 path = self.root / rec["files"][name]["path"]
                 raise SimgenError(
@@ -341,18 +349,26 @@ class Dataset:
             raise SimgenError(f"scene {scene_id} is not in {self.root} (it has {len(self)} scenes)")
         return self._where[scene_id]
 
-    def scene_rows(self, scene_id: int) -> SceneRows:
-        """The rows of scene ``scene_id`` as numpy views (fast; what windows are cut from)."""
+    def scene_rows(self, scene_id: int, columns: tuple[str, ...] | None = None) -> SceneRows:
+        """The rows of scene ``scene_id`` as numpy views (fast; what windows are cut from).
+
+        ``columns`` names the tracks columns needed (besides the keys: scene_id, frame,
+        agent_id, agent_type); a scene read for them alone decodes and keeps only those.
+        """
         rec = self._record(scene_id)
-        if scene_id in self._scene_cache:
-            self._scene_cache.move_to_end(scene_id)
-            return self._scene_cache[scene_id]
+        key = (scene_id, columns)
+        if key in self._scene_cache:
+            self._scene_cache.move_to_end(key)
+            return self._scene_cache[key]
+        if (scene_id, None) in self._scene_cache:  # a full read serves any columns
+            self._scene_cache.move_to_end((scene_id, None))
+            return self._scene_cache[(scene_id, None)]
         if rec["chunk"] in self._cache:
             return self._shard(rec).rows(scene_id)
-        rows = self._scene_alone(rec, scene_id)
+        rows = self._scene_alone(rec, scene_id, columns)
         if rows is None:
             return self._shard(rec).rows(scene_id)
-        self._scene_cache[scene_id] = rows
+        self._scene_cache[key] = rows
         self._evict()
         return rows
 
