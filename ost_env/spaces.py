@@ -22,8 +22,9 @@ key                shape           bounds   meaning
                                             yaw (rad) relative to its pose at the window's start
 ``camera``         (L, 3, 4)       +-1e6    with ``expose_camera``: maps sensor-frame points
                                             ``(x, y, z, 1)`` (units) to ``(u/W, v/H, 1) * w``
-``camera_pose``    (L, 6)          +-1e3    with ``expose_camera``: the true camera pose, x, y, z
-                                            in sensor units of the window's first frame, angles
+``camera_pose``    (L, 6)          +-1e3    with ``expose_camera``: the true camera pose in each
+                                            frame's sensor frame: x, y, z (units), yaw relative
+                                            to the frame's x axis, pitch, roll (rad)
 =================  ==============  =======  ==================================================
 
 With ``flat_obs`` every key is its row-major flattening to 1-D (same bounds).
