@@ -58,6 +58,7 @@ class EnvConfig:
     flat_obs: bool = False  # every observation key as a 1-D vector (SB3's preferred shape)
     # -- action and reward ---------------------------------------------------------------
     action_reach: float = 2.0  # action +-1 = reach half-images from the image centre
+    action_keyframes: int = 0  # K > 0: K points per slot, linearly interpolated over the window
     reward_scale: float = 1.0e4  # px^2 per unit of reward: reward = -(MSE-D + MSE-P) / this
 
     @property
@@ -111,6 +112,11 @@ class EnvConfig:
         need(self.gps_scale > 0, f"gps_scale must be > 0 metres, got {self.gps_scale}")
         need(self.odometry_noise >= 0, f"odometry_noise must be >= 0, got {self.odometry_noise}")
         need(self.action_reach > 0, f"action_reach must be > 0, got {self.action_reach}")
+        need(
+            isinstance(self.action_keyframes, int) and 0 <= self.action_keyframes <= self.length,
+            f"action_keyframes must be an integer in [0, t_obs + t_pred = {self.length}], "
+            f"got {self.action_keyframes!r}",
+        )
         need(self.reward_scale > 0, f"reward_scale must be > 0 px^2, got {self.reward_scale}")
         return self
 

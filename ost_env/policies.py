@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
+from ost_env.spaces import to_keyframes
 
 CV_FRAMES = 10  # observed frames the constant-velocity fit uses
 
@@ -127,12 +128,12 @@ class FittedCamera:
         H = self.homography(obs)
         action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
         if H is None:
-            return action
+            return to_keyframes(action, cfg)
         h = np.concatenate([tracks, np.ones(tracks.shape[:-1] + (1,))], axis=-1) @ H.T
         with np.errstate(divide="ignore", invalid="ignore"):
             unit = h[..., :2] / h[..., 2:]
         action[has] = _to_action(unit[has], cfg.action_reach)
-        return action
+        return to_keyframes(action, cfg)
 
 
 def rts_smooth(
@@ -222,7 +223,7 @@ class Oracle:
             unit = h[..., :2] / h[..., 2:]
         action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
         action[has] = _to_action(unit[has], cfg.action_reach)
-        return action
+        return to_keyframes(action, cfg)
 
 
 POLICIES = {

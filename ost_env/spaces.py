@@ -30,7 +30,9 @@ key                shape           bounds   meaning
 With ``flat_obs`` every key is its row-major flattening to 1-D (same bounds).
 
 The action is ``Box(-1, 1, (B, L, 2))``: slot ``b``'s image position over the window's
-``L`` frames (the first ``To`` are the denoised track, the rest the prediction), in
+``L`` frames (the first ``To`` are the denoised track, the rest the prediction); with
+``action_keyframes = K`` it is ``(B, K, 2)``, K points at frames ``linspace(0, L - 1, K)``
+linearly interpolated to every frame (:func:`expand_action`). Positions are in
 centred image units scaled by ``action_reach`` ``r``: ``u = W / 2 * (1 + r * a_u)``,
 ``v = H / 2 * (1 + r * a_v)``; ``r = 2`` reaches half an image beyond each edge.
 """
@@ -84,8 +86,41 @@ def observation_space(cfg: EnvConfig) -> spaces.Dict:
 
 
 def action_space(cfg: EnvConfig) -> spaces.Box:
-    """``Box(-1, 1, (max_out_of_sight, t_obs + t_pred, 2), float32)``."""
-    return spaces.Box(-1.0, 1.0, shape=(cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
+    """``Box(-1, 1, (max_out_of_sight, K, 2), float32)``, ``K = action_keyframes`` or, when
+    that is 0, ``t_obs + t_pred`` (one point per frame)."""
+    K = cfg.action_keyframes or cfg.length
+    return spaces.Box(-1.0, 1.0, shape=(cfg.max_out_of_sight, K, 2), dtype=np.float32)
+
+
+def keyframe_matrix(K: int, L: int) -> np.ndarray:
+    """(L, K) linear interpolation from ``K`` keyframes at frames ``linspace(0, L - 1, K)``
+    to every frame (K = 1: constant)."""
+    if K == 1:
+        return np.ones((L, 1))
+    key = np.linspace(0.0, L - 1.0, K)
+    M = np.zeros((L, K))
+    for k in range(K):
+        e = np.zeros(K)
+        e[k] = 1.0
+        M[:, k] = np.interp(np.arange(L, dtype=np.float64), key, e)
+    return M
+
+
+def expand_action(action: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """An action (B, K, 2) -> per frame (B, L, 2) (unchanged without keyframes)."""
+    if not cfg.action_keyframes:
+        return np.asarray(action, dtype=np.float64)
+    M = keyframe_matrix(cfg.action_keyframes, cfg.length)
+    return np.einsum("lk,bkc->blc", M, np.asarray(action, dtype=np.float64))
+
+
+def to_keyframes(per_frame: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """Per-frame actions (B, L, 2) -> the least-squares keyframes (B, K, 2), clipped."""
+    if not cfg.action_keyframes:
+        return per_frame
+    M = keyframe_matrix(cfg.action_keyframes, cfg.length)
+    k = np.einsum("kl,blc->bkc", np.linalg.pinv(M), np.asarray(per_frame, dtype=np.float64))
+    return np.clip(k, -1.0, 1.0).astype(np.float32)
 
 
 def action_to_pixels(action: np.ndarray, image_size: tuple[int, int], reach: float) -> np.ndarray:

@@ -460,3 +460,25 @@ def test_residual_action_wrapper(dataset):
     # the checkers see a wrapper: allowed for that reason, plus the shape advice above
     allowed = {**ALLOWED, "different from the unwrapped": "ResidualAction wraps the env"}
     check_both(wrapped, allowed)
+
+
+def test_action_keyframes_are_interpolated_linearly(dataset):
+    """K = 2 keyframes score as the straight line between them, frame by frame."""
+    config = replay(dataset, action_keyframes=2)
+    env = gym.make("OST-Urban-v0", config=config).unwrapped
+    assert env.action_space.shape == (4, 2, 2)
+    _, info = env.reset(seed=1)
+    a = np.zeros((4, 2, 2), np.float32)
+    a[:, 0], a[:, 1] = [-0.5, 0.25], [0.5, -0.25]
+    L, To = env.config.length, env.config.t_obs
+    f = np.arange(L) / (L - 1)
+    line = np.stack([-0.5 + f, 0.25 - 0.5 * f], -1)  # by hand
+    pred = action_to_pixels(np.broadcast_to(line, (4, L, 2)), info["image_size"], 2.0)
+    want = score(pred, info["truth_center2d"], info["truth_valid"], To, 1e4)
+    _, reward, _, _, got = env.step(a)
+    assert reward == pytest.approx(want["reward"]) and got["mse_p"] == pytest.approx(want["mse_p"])
+    check_both(gym.make("OST-Urban-v0", config=config).unwrapped, ALLOWED)
+    with pytest.raises(ConfigError, match="action_keyframes"):
+        gym.make("OST-Urban-v0", config=replay(dataset, action_keyframes=41))
+    policy = POLICIES["fitted"](env)
+    assert env.action_space.contains(policy(env.reset(seed=1)[0]))

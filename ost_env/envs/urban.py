@@ -31,7 +31,7 @@ from ost_env.config import EnvConfig, merge
 from ost_env.observe import encode
 from ost_env.reward import score
 from ost_env.sources import Source, make_source
-from ost_env.spaces import action_space, action_to_pixels, observation_space
+from ost_env.spaces import action_space, action_to_pixels, expand_action, observation_space
 from simgen.window_cut import Window
 
 
@@ -123,12 +123,11 @@ class UrbanEnv(gym.Env):
         if a.shape != self.action_space.shape:
             raise ValueError(
                 f"OST env: the action has shape {a.shape}, expected {self.action_space.shape} "
-                "(max_out_of_sight, t_obs + t_pred, 2)"
+                "(max_out_of_sight, action_keyframes or t_obs + t_pred, 2)"
             )
         truth = self._truth
-        pred = action_to_pixels(
-            np.clip(a, -1.0, 1.0), truth["image_size"], self.config.action_reach
-        )
+        per_frame = expand_action(np.clip(a, -1.0, 1.0), self.config)
+        pred = action_to_pixels(per_frame, truth["image_size"], self.config.action_reach)
         parts = score(
             pred,
             truth["truth_center2d"],
