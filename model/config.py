@@ -30,6 +30,7 @@ class ModelConfig:
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
+    sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
     dlt_window: int = 10  # frames either side pooled by the pairs' least-squares homography
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit

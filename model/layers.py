@@ -119,7 +119,7 @@ class PairEncoder(nn.Module):
 
 
 def project(
-    H: torch.Tensor, s: torch.Tensor, eps: float = 1e-3, bound: float = 8.0
+    H: torch.Tensor, s: torch.Tensor, eps: float = 1e-3, bound: float = 4.0
 ) -> torch.Tensor:
     """The Vision-Positioning Projection: ground points ``s`` (..., T, 2) through
     homographies ``H`` (..., T, 3, 3), with the perspective divide; the depth is kept at

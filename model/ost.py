@@ -4,7 +4,9 @@ For each out-of-sight agent ``A_o`` of a window, from its noisy sensor track ``S
 ``T_obs`` observed frames and the in-sight agents' (sensor, visual) pairs:
 
 1. **Sensor Denoising Encoder** (SDE, §4.1): ``S_hat = E_denoise(S)``, a transformer between
-   two fully connected layers, as a residual on the (gap-filled) track.
+   two fully connected layers, as a residual on the (gap-filled) track, bounded to
+   ``sde_max_shift`` (the projection is steep near the horizon: unbounded corrections let
+   a few windows blow up the loss).
 2. **Mapping Parameters Estimator** (MPE, §4.4): ``M^{t_s:t_e} = E_mpe(V_i, S_i, ...)``, one
    camera-matrix embedding per frame from the in-sight pairs: per frame, a set encoder over
    the pairs (any number, masked) and the pairs' least-squares ground-plane homography are
@@ -47,13 +49,15 @@ class SensorDenoisingEncoder(nn.Module):
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
+        self.max_shift = cfg.sde_max_shift
         self.net = Seq2Seq(
             "transformer", 3, 2, cfg.t_obs, cfg.t_obs, cfg.d_model, cfg.layers, cfg.heads,
             cfg.dropout, zero_out=True,
         )  # fmt: skip
 
     def forward(self, s: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-        return s + self.net(torch.cat([s, ok.unsqueeze(-1).to(s.dtype)], -1))
+        r = self.net(torch.cat([s, ok.unsqueeze(-1).to(s.dtype)], -1))
+        return s + self.max_shift * torch.tanh(r / self.max_shift)  # noise is metres, not tens
 
 
 class MappingParametersEstimator(nn.Module):

@@ -131,3 +131,16 @@ def test_bad_input_gets_one_sentence_and_exit_code_2(trained, tmp_path):
     torch.save({"weights": 1}, tmp_path / "other.pt")
     proc = run_module("model.evaluate", "--ckpt", tmp_path / "other.pt", "--data", f"sim:{sim}")
     assert proc.returncode == 2 and "not a checkpoint written by model.train" in proc.stderr
+
+
+def test_one_seed_trains_the_same_weights_twice(trained, tmp_path):
+    from model.train import main
+
+    sim, _, idx = trained
+    states = []
+    for k in range(2):
+        args = ["--data", f"sim:{sim}", "--model", "ost", "--epochs", 1, "--max-steps", 2,
+                "--seed", 7, "--out", tmp_path / f"r{k}", "--index-dir", idx, *SMALL]  # fmt: skip
+        assert main([str(a) for a in args]) == 0
+        states.append(torch.load(tmp_path / f"r{k}" / "last.pt", weights_only=False)["state_dict"])
+    assert all(torch.equal(states[0][n], states[1][n]) for n in states[0])

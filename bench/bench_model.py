@@ -1,0 +1,142 @@
+"""Every model and ablation on a sim test set that training never saw: the paper's table.
+
+Generates (or reuses) a training dataset with ``--train-seed`` and a test dataset with
+``--test-seed`` (a different seed: other traffic, other noise), trains each model with
+``python -m model.train``'s code for the same number of epochs, and scores every checkpoint
+on all the test set's windows (:mod:`model.evaluation`). Prints one table: SUM, MSE-D,
+MSE-P (px^2), ADE, FDE (px), world-frame error (m) and training windows/s on this machine::
+
+    python bench/bench_model.py --quick                  # under 15 minutes on 2 CPU cores
+    python bench/bench_model.py --train-scenes 1000 --test-scenes 200 --epochs 20
+    python bench/bench_model.py --quick --models ost kalman-transformer
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from model import checkpoint  # noqa: E402
+from model.config import MODELS  # noqa: E402
+from model.data import Collate, open_data  # noqa: E402
+from model.evaluation import evaluate  # noqa: E402
+from model.train import main as train_main  # noqa: E402
+
+QUICK = {"train_scenes": 80, "test_scenes": 30, "epochs": 3, "t_obs": 30, "t_pred": 30}
+FULL = {"train_scenes": 400, "test_scenes": 100, "epochs": 15, "t_obs": 100, "t_pred": 100}
+COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "world_m", "train_windows_per_s")
+
+
+def generate(
+    out: Path, n: int, seed: int, workers: int, frames: int, window: tuple[int, int]
+) -> None:
+    if (out / "manifest.json").is_file():
+        return
+    cmd = [sys.executable, "-m", "simgen.generate", "--n", str(n), "--seed", str(seed),
+           "--out", str(out), "--workers", str(workers), "--frames", str(frames),
+           "--min-usable", "masked", "--t-obs", str(window[0]), "--t-pred", str(window[1]),
+           "--quiet"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    subprocess.run(cmd, cwd=ROOT, env=env, check=True)
+
+
+def fmt(v: float) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="small sets and few epochs (< 15 min)")
+    p.add_argument("--models", nargs="+", default=list(MODELS), help="models to train")
+    p.add_argument("--train-seed", type=int, default=0, help="seed of the training dataset")
+    p.add_argument("--test-seed", type=int, default=1, help="seed of the test dataset")
+    p.add_argument("--train-scenes", type=int, default=None, help="scenes to train on")
+    p.add_argument("--test-scenes", type=int, default=None, help="scenes to test on")
+    p.add_argument("--epochs", type=int, default=None, help="epochs per model")
+    p.add_argument("--t-obs", type=int, default=None, help="observed frames")
+    p.add_argument("--t-pred", type=int, default=None, help="predicted frames")
+    p.add_argument("--batch-size", type=int, default=32, help="windows per step")
+    p.add_argument("--workers", type=int, default=2, help="generator processes")
+    p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
+    p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
+    args = p.parse_args(argv)
+    if args.train_seed == args.test_seed:
+        print("error: --test-seed must differ from --train-seed", file=sys.stderr)
+        return 2
+    base = QUICK if args.quick else FULL
+    cfg = {k: getattr(args, k) if getattr(args, k) is not None else v for k, v in base.items()}
+    frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
+    train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}"
+    test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}"
+    t = time.perf_counter()
+    window = (cfg["t_obs"], cfg["t_pred"])
+    generate(train_ds, cfg["train_scenes"], args.train_seed, args.workers, frames, window)
+    generate(test_ds, cfg["test_scenes"], args.test_seed, args.workers, frames, window)
+    print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+    rows = []
+    for name in args.models:
+        run = args.work / "runs" / f"{name}-{cfg['t_obs']}-{cfg['epochs']}"
+        t = time.perf_counter()
+        code = train_main([
+            "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
+            "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
+            "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),
+            "--stride", "10", "--quiet", "--device", "cpu",
+        ])  # fmt: skip
+        if code:
+            return code
+        train_s = time.perf_counter() - t
+        blob = checkpoint.read(run / "best.pt")
+        model = checkpoint.load_model(blob)
+        data_cfg = checkpoint.data_config(blob, spec=f"sim:{test_ds}")
+        test = open_data(data_cfg, "all")
+        scores = evaluate(
+            model, torch.utils.data.DataLoader(test, 64, collate_fn=Collate(data_cfg.t_obs))
+        )
+        hist = blob.get("history") or [{}]
+        wps = [h.get("train_windows_per_s", float("nan")) for h in hist]
+        scores["train_windows_per_s"] = max(wps) if wps else float("nan")
+        rows.append({"model": name, "train_s": train_s, **scores})
+        print(f"{name}: SUM {fmt(scores['SUM'])} in {train_s:.0f} s", file=sys.stderr)
+    n_train = len(
+        open_data(data_cfg.__class__(**{**data_cfg.__dict__, "spec": f"sim:{train_ds}"}), "train")
+    )
+    print(
+        f"train: {train_ds.name} ({n_train} windows), test: {test_ds.name} "
+        f"({rows[0]['windows']} windows, {rows[0]['agents']} targets); {cfg['t_obs']} + "
+        f"{cfg['t_pred']} frames, {cfg['epochs']} epochs; MSE in px^2, ADE/FDE px, world m"
+    )
+    print("| model | " + " | ".join(COLUMNS) + " |")
+    print("|---" * (len(COLUMNS) + 1) + "|")
+    for r in rows:
+        print(f"| {r['model']} | " + " | ".join(fmt(r[c]) for c in COLUMNS) + " |")
+    by = {r["model"]: r for r in rows}
+    if "ost" in by and "kalman-transformer" in by:
+        gain = 1 - by["ost"]["SUM"] / by["kalman-transformer"]["SUM"]
+        print(f"OST SUM vs Kalman + Transformer: {100 * gain:+.0f} % lower (goal >= 25 %)")
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "bench_model.json").write_text(
+            json.dumps({"config": cfg, "rows": rows}, indent=2)
+        )
+        with open(args.out / "bench_model.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
