@@ -94,7 +94,13 @@ def export(windows: Iterable[Any], fmt: str, out: str | os.PathLike, agents: int
             "shorter windows or a larger dataset"
         )
     if fmt == "ost-pkl":
-        import torch  # the public pickle holds torch tensors; only this format needs torch
+        try:
+            import torch  # the public pickle holds torch tensors; only this format needs torch
+        except ImportError:
+            raise SimgenError(
+                "--format ost-pkl writes torch tensors, as the public file does, and torch is "
+                "not installed; run `make install` (or pip install torch==2.13.0), or use --format jrdb-pkl"
+            ) from None
 
         t = torch.from_numpy
         blob: Any = {
