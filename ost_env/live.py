@@ -26,6 +26,7 @@ import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
 from simgen import camera as cam
+from simgen.backends.sumo import SimulationRunning
 from simgen.build import build_scene
 from simgen.chunk import chunk_junction, make_backend, static_views
 from simgen.config import GeneratorConfig, apply_preset, replace
@@ -119,9 +120,9 @@ class LiveSource:
         backend = make_backend(gen, 0, self.net_file, None, junction)
         try:
             backend.start()
+        except SimulationRunning:
+            raise LiveSimulationError(ONE_PER_PROCESS) from None
         except SimgenError as exc:
-            if "already running" in str(exc):
-                raise LiveSimulationError(ONE_PER_PROCESS) from None
             raise LiveSimulationError(f"the live simulation did not start: {exc}") from None
         self.backend, self.sim_gen, self.clips, self.scenes = backend, gen, 0, 0
         _owner = weakref.ref(self)

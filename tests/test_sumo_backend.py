@@ -20,15 +20,20 @@ def grid(tmp_path_factory):
 
 
 def test_second_simulation_in_one_process_is_refused(grid):
+    from simgen.backends.sumo import SimulationRunning, running_simulation
+
+    assert running_simulation() is None
     first = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 1)
     first.start()
     try:
+        assert running_simulation() == "seed 1"
         second = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 2)
-        with pytest.raises(SimgenError, match="already running in this process"):
+        with pytest.raises(SimulationRunning, match="already running in this process"):
             second.start()
         first.step()  # the first one is untouched
     finally:
         first.close()
+    assert running_simulation() is None
     again = sumo_backend(grid / "net.net.xml", 0.1, 30.0, 2)
     again.start()  # sequential restarts are fine
     again.close()

@@ -41,6 +41,15 @@ EGO_TARGET_TRIES = 6  # random destinations compared when the ego needs a new on
 _active: str | None = None  # the label of the simulation running in this process
 
 
+class SimulationRunning(SimgenError):
+    """A libsumo simulation is already running in this process (libsumo allows one)."""
+
+
+def running_simulation() -> str | None:
+    """The label of the libsumo simulation running in this process, or None if there is none."""
+    return _active
+
+
 def _fast_getters(libsumo) -> tuple:
     """The functions the recording loop calls: ID lists, position and angle getters for
     vehicles and persons, the clock, the ego's route index and the step.
@@ -139,7 +148,7 @@ class SumoBackend:
     def start(self) -> None:
         global _active
         if _active is not None:
-            raise SimgenError(
+            raise SimulationRunning(
                 f"a libsumo simulation ({_active}) is already running in this process; close it "
                 "first, or run simulations in separate processes (--workers)"
             )
@@ -404,4 +413,4 @@ class SumoBackend:
         return self.libsumo.simulation.convertGeo(x, y)
 
 
-__all__ = ["SumoBackend", "write_trips", "EGO"]
+__all__ = ["EGO", "SimulationRunning", "SumoBackend", "running_simulation", "write_trips"]
