@@ -25,10 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
-from simgen import camera as cam
 from simgen.backends.sumo import SimulationRunning
 from simgen.build import build_scene
-from simgen.chunk import chunk_junction, make_backend, static_views
+from simgen.chunk import chunk_junction, clip_pose, make_backend, static_views
 from simgen.config import GeneratorConfig, apply_preset, replace
 from simgen.errors import SimgenError
 from simgen.generate import make_map
@@ -155,14 +154,9 @@ class LiveSource:
         T, gen = self.cfg.episode_frames, self.sim_gen
         batch = self.backend.record(T)
         self.clips += 1
-        if self.ego:
-            e = batch.ego
-            if not np.isfinite(e).all():  # the ego left the network: the camera would jump
-                return []
-            pose = cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], gen.camera.mount)
-        else:
-            view = self.poses[int(rng.integers(len(self.poses)))]
-            pose = np.repeat(view[None], T, axis=0)
+        pose = clip_pose(batch, gen, self.poses, rng)
+        if pose is None:  # the ego left the network
+            return []
         scene = build_scene(
             self.scenes,
             int(rng.integers(2**32)),

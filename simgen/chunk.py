@@ -14,6 +14,7 @@ import numpy as np
 
 from simgen import camera as cam
 from simgen import seeds
+from simgen.backends.base import FrameBatch
 from simgen.backends.sumo import SumoBackend
 from simgen.backends.sumo_map import read_net
 from simgen.build import build_scene
@@ -103,6 +104,20 @@ def make_backend(
     )
 
 
+def clip_pose(
+    batch: FrameBatch, cfg: GeneratorConfig, views: list[np.ndarray], rng: np.random.Generator
+) -> np.ndarray | None:
+    """The camera poses (T, 6) of a recorded clip: mounted on the ego (None if the ego is
+    missing at some frame, where the camera would jump), or a fixed view drawn from
+    ``views`` with ``rng``."""
+    if cfg.camera.mode == "ego":
+        e = batch.ego
+        if not np.isfinite(e).all():
+            return None
+        return cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], cfg.camera.mount)
+    return np.repeat(views[int(rng.integers(len(views)))][None], batch.n_frames, axis=0)
+
+
 def run_chunk(
     cfg: GeneratorConfig,
     chunk: int,
@@ -145,15 +160,10 @@ def run_chunk(
             sid = todo[0]
             sseed = seeds.scene_seed(cfg.seed, sid)
             batch = backend.record(T)
-            if ego and not np.isfinite(batch.ego).all():
-                skipped["no camera"] += 1  # the ego left the network: the camera would jump
+            pose = clip_pose(batch, cfg, views, np.random.default_rng(sseed))
+            if pose is None:
+                skipped["no camera"] += 1
                 continue
-            if ego:
-                e = batch.ego
-                pose = cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], cfg.camera.mount)
-            else:
-                rng = np.random.default_rng(sseed)
-                pose = np.repeat(views[int(rng.integers(len(views)))][None], T, axis=0)
             scene = build_scene(
                 sid,
                 sseed,
