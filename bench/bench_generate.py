@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.backends.sumo import EGO_CHECK_EVERY, FOCUS_EVERY, SumoBackend
+from simgen.backends.sumo import SumoBackend
 from simgen.chunk import make_backend, run_chunk
 from simgen.config import GeneratorConfig
 from simgen.dataset import write_shard
@@ -70,16 +70,11 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
     try:
         start = time.perf_counter() - t0
         backend.warm_up(cfg.traffic.warmup)
-        steps = backend._steps
         for _ in range(n_scenes):
             t = time.perf_counter()
             for _ in range(cfg.frames):
                 ls.simulationStep()
-                steps += 1
-                if backend.with_ego and steps % EGO_CHECK_EVERY == 0:
-                    backend._keep_ego_driving(V.getIDList())
-                if backend.focus is not None and steps % FOCUS_EVERY == 0:
-                    backend.focus.step()
+                backend.upkeep(V.getIDList())
                 for v in V.getIDList():
                     V.getPosition(v)
                 for p in Pn.getIDList():

@@ -295,11 +295,20 @@ class SumoBackend:
         vlist, step = self._getters[0], self._getters[-1]
         for _ in range(int(round(seconds / self.dt))):
             step()
-            self._steps += 1
-            if self.with_ego:
-                self._keep_ego_driving(vlist())
-            if self.focus is not None and self._steps % FOCUS_EVERY == 0:
-                self.focus.step()
+            self.upkeep(vlist() if self.with_ego else (), ego_every=1)
+
+    def upkeep(self, vids: tuple[str, ...], ego_every: int = EGO_CHECK_EVERY) -> bool:
+        """What runs after each step besides SUMO's own traffic: the ego's route upkeep
+        every ``ego_every`` steps (``vids``: the vehicles now in the simulation) and the
+        focus traffic every :data:`FOCUS_EVERY`. True if the focus inserted or removed agents
+        (ID lists read before it are then stale)."""
+        self._steps += 1
+        if self.with_ego and self._steps % ego_every == 0:
+            self._keep_ego_driving(vids)
+        if self.focus is not None and self._steps % FOCUS_EVERY == 0:
+            self.focus.step()
+            return True
+        return False
 
     def agent_info(self, agent_id: str) -> AgentInfo:
         """Type and size of an agent, from the vType its id was given in the trip file."""
@@ -344,7 +353,7 @@ class SumoBackend:
         # SUMO's ID lists rarely change between steps: reuse the previous frame's codes.
         last_ids: tuple[str, ...] = ()
         last_codes = np.zeros(0, dtype=np.int64)
-        with_ego, focus = self.with_ego, self.focus
+        upkeep = self.upkeep
         # The loop keeps ~10^4 small tuples alive, which would set off Python's cyclic
         # collector hundreds of times a scene (a few ms); tuples of floats hold no cycles.
         gc_was_enabled = gc.isenabled()
@@ -354,11 +363,7 @@ class SumoBackend:
                 step()
                 vids = vlist()
                 pids = plist()
-                self._steps += 1
-                if with_ego and self._steps % EGO_CHECK_EVERY == 0:
-                    self._keep_ego_driving(vids)
-                if focus is not None and self._steps % FOCUS_EVERY == 0:
-                    focus.step()
+                if upkeep(vids):
                     vids, pids = vlist(), plist()
                 xy_ext(map(vpos, vids))
                 xy_ext(map(ppos, pids))
