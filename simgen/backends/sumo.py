@@ -19,6 +19,7 @@ import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.backends.sumo_focus import Focus, Street
+from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
 from simgen.backends.sumo_traffic import (
     EGO_MAX_SPEED,
@@ -48,41 +49,6 @@ class SimulationRunning(SimgenError):
 def running_simulation() -> str | None:
     """The label of the libsumo simulation running in this process, or None if there is none."""
     return _active
-
-
-def _fast_getters(libsumo) -> tuple:
-    """The functions the recording loop calls: ID lists, position and angle getters for
-    vehicles and persons, the clock, the ego's route index and the step.
-
-    The SWIG module's functions are the public ones minus a Python call layer (about 17 % of
-    reading time); fall back to the public API if a libsumo build lacks them.
-    """
-    raw = getattr(libsumo, "_libsumo", None)
-    names = (
-        "vehicle_getIDList",
-        "person_getIDList",
-        "vehicle_getPosition",
-        "vehicle_getAngle",
-        "person_getPosition",
-        "person_getAngle",
-        "simulation_getTime",
-        "vehicle_getRouteIndex",
-        "simulation_step",
-    )
-    if raw is not None and all(hasattr(raw, n) for n in names):
-        return tuple(getattr(raw, n) for n in names)
-    V, P = libsumo.vehicle, libsumo.person
-    return (
-        V.getIDList,
-        P.getIDList,
-        V.getPosition,
-        V.getAngle,
-        P.getPosition,
-        P.getAngle,
-        libsumo.simulation.getTime,
-        V.getRouteIndex,
-        libsumo.simulationStep,
-    )
 
 
 class SumoBackend:
@@ -205,7 +171,7 @@ class SumoBackend:
             ) from None
         _active = f"seed {self.seed}"
         self.libsumo = libsumo
-        self._getters = _fast_getters(libsumo)
+        self._getters = fast_getters(libsumo)
         if self.with_ego:
             self._add_ego()
         if self.focus_args is not None:
