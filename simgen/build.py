@@ -12,12 +12,13 @@ from collections.abc import Callable
 import numpy as np
 
 from simgen import camera as cam
-from simgen import grid
+from simgen import grid, rig
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.config import GeneratorConfig
 from simgen.geo import to_latlon
 from simgen.maps import MapInfo
 from simgen.noise.draw import draw_noise
+from simgen.panorama import get_panorama
 from simgen.scene import Scene
 from simgen.visibility import BuildingIndex, occlusion
 
@@ -122,6 +123,25 @@ def build_scene(
     occ = occlusion(box2d, depth, candidates, overlaps, K, extrinsic, buildings)
     with np.errstate(invalid="ignore"):
         visible = candidates & (occ <= c.max_occlusion)
+    view_tracks, view_frames, cameras = {}, {}, {}
+    if c.rig or c.panorama:  # extra cameras on the mount (simgen.rig, simgen.panorama)
+        rows = rig.Rows(
+            flat,
+            t,
+            (T, N),
+            grid.gather(pos, flat),
+            heading.reshape(-1).take(flat),
+            size.take(i, axis=0),
+        )
+        view_tracks, view_frames, cameras = rig.label_views(
+            rig.get_rig(c.rig) if c.rig else (),
+            get_panorama(c.panorama) if c.panorama else None,
+            cam_pose,
+            extrinsic,
+            rows,
+            (c.near, c.far, c.max_occlusion),
+            buildings,
+        )
 
     # Positioning noise, low-rate variants and IMU (simgen.noise owns this block).
     drawn = draw_noise(
@@ -170,8 +190,11 @@ def build_scene(
         in_fov=in_fov,
         occlusion=occ,
         visible=visible,
-        extras=drawn.extras,  # noise-drawn extra track columns (simgen.noise)
+        # noise-drawn extra track columns (simgen.noise), then the extra cameras' labels
+        extras={**drawn.extras, **view_tracks},
         near=c.near,
         far=c.far,
         max_occlusion=c.max_occlusion,
+        frame_extras=view_frames,
+        cameras=cameras,
     )

@@ -48,6 +48,13 @@ class Intrinsics:
 INTRINSICS_PRESETS: dict[str, Intrinsics] = {
     # Vi-Fi's ZED camera at 1280x720 (left lens).
     "zed-720p": Intrinsics(fx=528.4, fy=527.9, cx=638.9, cy=359.3, width=1280, height=720),
+    # Vi-Fi's ZED camera at HD720 with the figures the dataset gives (fx 528.365, fy 527.925,
+    # cx 638.925, cy 359.28); zed-720p above is the same rounded (kept: it is the default's).
+    "zed-hd720": Intrinsics(fx=528.365, fy=527.925, cx=638.925, cy=359.28, width=1280, height=720),
+    # One camera of a JRDB-like ring of five 752x480 cameras 72 degrees apart: fx = fy = 485 px
+    # gives 2 atan(376 / 485) = 75.6 degrees across (neighbours overlap by 3.6 degrees). Our
+    # choice, not JRDB's calibration, which is not available offline.
+    "jrdb-752": Intrinsics(fx=485.0, fy=485.0, cx=376.0, cy=240.0, width=752, height=480),
     # A generic 1920x1080 camera with about 85 degrees of horizontal field of view.
     "generic-1080p": Intrinsics(fx=1050.0, fy=1050.0, cx=960.0, cy=540.0, width=1920, height=1080),
 }

@@ -99,6 +99,7 @@ def make_backend(
         shares={"truck": t.truck_share, "bus": t.bus_share, "bicycle": t.bicycle_share},
         ego=ego,
         ego_speed=t.ego_speed,
+        ego_kind=t.ego_kind,
         focus=focus,
         work_dir=work_dir,
     )

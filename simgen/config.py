@@ -15,11 +15,17 @@ import numpy as np
 from simgen.camera import INTRINSICS_PRESETS, Mount
 from simgen.errors import SimgenError
 from simgen.noise.config import NoiseConfig
+from simgen.panorama import get_panorama
+from simgen.rig import get_rig, rig_intrinsics_name
 from simgen.windows import PROTOCOLS, WindowConfig
 
 BACKENDS = ("sumo",)
 MAP_KINDS = ("grid", "spider", "rand")
 CAMERA_MODES = ("ego", "static")
+EGO_KINDS = ("vehicle", "robot")
+# Fields added after simgen 0.3 that a manifest records only when set away from their
+# defaults, so that datasets of the earlier presets keep the same manifest config.
+_NEW_FIELDS = {"camera": {"rig": "", "panorama": ""}, "traffic": {"ego_kind": "vehicle"}}
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,9 @@ class TrafficConfig:
     focus_ahead_max: float = 60.0  # m
     focus_side_share: float = 0.4  # of those persons start in the streets at the next junctions
     escort_bicycle_share: float = 1.0  # of the kerb-lane escorts are cyclists
+    # vehicle: the ego camera rides a car on the roads; robot: a walking-speed robot (a SUMO
+    # person) on sidewalks and crossings, at ego_speed, with focus persons all around it.
+    ego_kind: str = "vehicle"
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,8 @@ class CameraConfig:
     far: float = 60.0  # m; farther agents are never in-sight
     max_occlusion: float = 0.5  # an agent more hidden than this is not in-sight
     radius: float = 70.0  # m; agents this close to the camera at some frame join the scene
+    rig: str = ""  # a camera rig (simgen.rig.RIG_PRESETS): camera 0 is the scene's camera
+    panorama: str = ""  # a cylindrical panorama (simgen.panorama.PANORAMA_PRESETS) on the mount
 
 
 @dataclass(frozen=True)
@@ -188,6 +199,24 @@ class GeneratorConfig:
             f"camera max_occlusion must be in [0, 1], got {c.max_occlusion}",
         )
         need(c.radius > 0, "camera radius must be > 0 m")
+        need(
+            t.ego_kind in EGO_KINDS,
+            f"unknown traffic.ego_kind {t.ego_kind!r}; use one of: {', '.join(EGO_KINDS)}",
+        )
+        need(
+            t.ego_kind == "vehicle" or t.escorts == 0,
+            "a robot ego walks on sidewalks and has no escorts; set traffic.escorts=0",
+        )
+        need(t.ego_speed > 0, f"traffic.ego_speed must be > 0 m/s, got {t.ego_speed}")
+        if c.rig:
+            rig = get_rig(c.rig)
+            need(
+                rig[0].intrinsics == INTRINSICS_PRESETS[c.intrinsics],
+                f"camera rig {c.rig!r} starts with its own camera 0; set camera.intrinsics to "
+                f"the one of its cameras ({rig_intrinsics_name(c.rig)})",
+            )
+        if c.panorama:
+            get_panorama(c.panorama).validate()
         b = self.buildings
         top = max(c.mount.height, c.static_height)
         need(
@@ -201,6 +230,10 @@ class GeneratorConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["noise"] = self.noise.resolved()
+        for group, defaults in _NEW_FIELDS.items():
+            for name, default in defaults.items():
+                if d[group][name] == default:
+                    del d[group][name]
         return d
 
     @classmethod
@@ -231,16 +264,56 @@ def replace(cfg: Any, **changes: Any) -> Any:
     return dataclasses.replace(cfg, **changes)
 
 
+# The JRDB-like rig on the robot: centred on its footprint, level, 1.2 m up. The JRDB paper
+# gives the rig's height, but it is not available offline; 1.2 m is our assumption (the
+# camera head near the top of a robot about as tall as a child, below adults' heads), and
+# bench/bench_presets.py --real jrdb:PATH prints the height a real pickle implies.
+JRDB_MOUNT = Mount(height=1.2, forward=0.0, lateral=0.0, yaw=0.0, pitch=0.0, roll=0.0)
+AGENT_TYPES = ("pedestrian", "bicycle", "vehicle", "bus", "truck")
+
 # Scenario presets: named overrides of the defaults (``--preset``).
 SCENARIO_PRESETS: dict[str, dict[str, Any]] = {
     # An ego car in a grid town with cars, trucks, buses, cyclists and pedestrians.
     "urban": {},
-    # Vi-Fi-like: a fixed camera at a busy crossing, mostly pedestrians.
+    # Vi-Fi-like (Liu et al., 2022): a fixed ZED camera (HD720 with the dataset's intrinsics)
+    # at a busy crossing, 10 Hz, mostly pedestrians carrying phones: 1 Hz fixes stored
+    # nearest-held (gps, gps_nearest_*) and interpolated (gps_interp_*), and the 19-channel IMU.
     # Its windows are usable wherever they start, so its clips are one window long.
     "vifi": {
         "frames": 200,
-        "camera": {"mode": "static"},
+        "camera": {"mode": "static", "intrinsics": "zed-hd720"},
         "traffic": {"pedestrian_rate": 0.1, "vehicle_rate": 0.3, "focus_pedestrians": 25},
+        "noise": {"imu": "phone"},
+    },
+    # JRDB-like (Martin-Martin et al., TPAMI 2021): a walking-speed robot (a SUMO person at
+    # 1 m/s) on the sidewalks and crossings of a campus-like grid of 60 m blocks among dense
+    # pedestrians, with a ring of five 752 x 480 cameras (camera 0 looks ahead: the contract
+    # columns) and a 3760 x 480 cylindrical panorama at 1.2 m (our assumption; see
+    # JRDB_MOUNT), 15 Hz; positions are lidar-like box centres (``lidar`` noise).
+    "jrdb": {
+        "frames": 300,
+        "fps": 15.0,
+        "map": {"spacing": 60.0, "lanes": 1},
+        "camera": {
+            "mode": "ego",
+            "intrinsics": "jrdb-752",
+            "rig": "jrdb",
+            "panorama": "jrdb",
+            "mount": JRDB_MOUNT,
+            "far": 30.0,
+            "radius": 40.0,
+        },
+        "traffic": {
+            "ego_kind": "robot",
+            "ego_speed": 1.0,
+            "escorts": 0,
+            "focus_pedestrians": 30,
+            "pedestrian_rate": 0.1,
+            "vehicle_rate": 0.05,
+            "focus_ahead_min": 5.0,
+            "focus_ahead_max": 30.0,
+        },
+        "noise": {"by_type": dict.fromkeys(AGENT_TYPES, "lidar"), "default": "lidar"},
     },
     # Sparse suburb: fewer agents, longer blocks.
     "sparse": {"map": {"spacing": 150.0}, "traffic": {"vehicle_rate": 0.2, "pedestrian_rate": 0.2}},

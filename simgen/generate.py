@@ -70,9 +70,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=int,
         default=None,
         help="frames per scene (default 400, 40 s: 21 windows of 100 observed + 100 predicted "
-        "frames at a 10-frame stride; preset vifi: 200)",
+        "frames at a 10-frame stride; preset vifi: 200, jrdb: 300)",
     )
-    p.add_argument("--fps", type=float, default=10.0, help="frame rate in Hz (default 10)")
+    p.add_argument(
+        "--fps", type=float, default=None, help="frame rate in Hz (default 10; preset jrdb: 15)"
+    )
     p.add_argument(
         "--camera",
         default=None,
@@ -169,7 +171,7 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         seed=a.seed,
         backend=a.backend,
         frames=cfg.frames if a.frames is None else a.frames,
-        fps=a.fps,
+        fps=cfg.fps if a.fps is None else a.fps,
         scenes_per_sim=a.scenes_per_sim,
         min_usable=None if a.min_usable == "none" else a.min_usable,
     )

@@ -54,6 +54,10 @@ class Scene:
     far: float  # m, farther agents are never in-sight
     max_occlusion: float  # an agent more hidden than this is not in-sight
     map_dir: str | None = None  # the map folder (network, buildings), when read from a dataset
+    # Extra cameras (simgen.rig): per-frame columns (T, k) such as a rig camera's
+    # ``rig1_P`` (T, 12), and their description (the scenes table's ``cameras`` JSON).
+    frame_extras: dict[str, np.ndarray] = field(default_factory=dict)
+    cameras: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:

@@ -141,7 +141,11 @@ def assert_scene_equal(orig: Scene, back: Scene) -> None:
     for f in THRESHOLDS:
         assert getattr(back, f) == getattr(orig, f), f
     skip = set(META) | set(PER_FRAME) | set(PER_AGENT) | set(THRESHOLDS)
-    skip |= {"noise", "extras", "map_dir"}
+    skip |= {"noise", "extras", "map_dir", "frame_extras", "cameras"}
+    assert back.cameras == orig.cameras, "cameras"
+    assert list(back.frame_extras) == list(orig.frame_extras), "frame extras"
+    for name, arr in orig.frame_extras.items():
+        _eq(arr, back.frame_extras[name], name)
     for field in dataclasses.fields(Scene):
         if field.name in skip:
             continue

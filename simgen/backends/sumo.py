@@ -21,6 +21,7 @@ from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.backends.sumo_focus import Focus, Street
 from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
+from simgen.backends.sumo_robot import ROBOT_OFFSET, RobotEgo
 from simgen.backends.sumo_traffic import (
     EGO_MAX_SPEED,
     EGO_SIZE,
@@ -60,8 +61,10 @@ class SumoBackend:
         duration: seconds of traffic to draw (warm-up included).
         seed: SUMO's seed and the trip generator's.
         vehicle_rate, pedestrian_rate, shares: the background traffic (see :func:`write_trips`).
-        ego: add an ego vehicle that drives for the whole run.
+        ego: add an ego that moves for the whole run.
         ego_speed: the ego's speed cap, m/s.
+        ego_kind: ``vehicle`` (a car on the roads) or ``robot`` (a walking-speed person
+            on sidewalks and crossings, :mod:`~simgen.backends.sumo_robot`).
         focus: keyword arguments of :class:`~simgen.backends.sumo_focus.Focus` (pedestrians,
             escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``), or
             None for background traffic only.
@@ -81,6 +84,7 @@ class SumoBackend:
         shares: dict[str, float],
         ego: bool = True,
         ego_speed: float = EGO_MAX_SPEED,
+        ego_kind: str = "vehicle",
         focus: dict[str, Any] | None = None,
         work_dir: Path | None = None,
     ):
@@ -96,6 +100,8 @@ class SumoBackend:
         self.seed = int(seed)
         self.with_ego = ego
         self.ego_speed = ego_speed
+        self.ego_kind = ego_kind
+        self.robot: RobotEgo | None = None
         self.focus_args = focus
         self.focus: Focus | None = None
         self.rng = np.random.default_rng([self.seed, 0x5E0])
@@ -172,7 +178,11 @@ class SumoBackend:
         _active = f"seed {self.seed}"
         self.libsumo = libsumo
         self._getters = fast_getters(libsumo)
-        if self.with_ego:
+        if self.with_ego and self.ego_kind == "robot":
+            walkable = class_edges(self.net_file)["pedestrian"]
+            self.robot = RobotEgo(libsumo, self.rng, walkable, EGO, self.ego_speed)
+            self.robot.add()
+        elif self.with_ego:
             self._add_ego()
         if self.focus_args is not None:
             self.focus = Focus(
@@ -182,6 +192,7 @@ class SumoBackend:
                 class_edges(self.net_file)["pedestrian"],
                 self._ego_edges,
                 ego=EGO if self.with_ego else None,
+                walker=self.robot is not None,
                 **self.focus_args,
             )
 
@@ -270,7 +281,10 @@ class SumoBackend:
         (ID lists read before it are then stale)."""
         self._steps += 1
         if self.with_ego and self._steps % ego_every == 0:
-            self._keep_ego_driving(vids)
+            if self.robot is not None:
+                self.robot.keep_walking(self._getters[1]())
+            else:
+                self._keep_ego_driving(vids)
         if self.focus is not None and self._steps % FOCUS_EVERY == 0:
             self.focus.step()
             return True
@@ -358,8 +372,9 @@ class SumoBackend:
             mine = agent == code
             if mine.any():
                 f, h = frame[mine], heading[mine]
-                ego[f, 0] = xy_arr[mine, 0] - EGO_OFFSET * np.cos(h)
-                ego[f, 1] = xy_arr[mine, 1] - EGO_OFFSET * np.sin(h)
+                back = EGO_OFFSET if self.robot is None else ROBOT_OFFSET
+                ego[f, 0] = xy_arr[mine, 0] - back * np.cos(h)
+                ego[f, 1] = xy_arr[mine, 1] - back * np.sin(h)
                 ego[f, 2] = 0.0
                 ego[f, 3] = h
                 keep = ~mine

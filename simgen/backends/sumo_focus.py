@@ -108,6 +108,10 @@ class Focus:
             of new persons that start in the streets at the ego's next junction;
             bicycle_share: the share of kerb-lane escorts that are cyclists.
         ego: the ego's vehicle id, or None for a fixed camera looking at ``junction``.
+        walker: the ego is a walking robot (a person) whose panorama sees all around: the
+            persons count wherever they are within ``reach`` and start on its sidewalk
+            ``ahead`` metres before or behind it, on the sidewalk across, or (``side_share``)
+            at the nearest junction; it has no escorts.
     """
 
     def __init__(
@@ -127,13 +131,16 @@ class Focus:
         bicycle_share: float = 0.0,
         ego: str | None = None,
         junction: str | None = None,
+        walker: bool = False,
     ):
         self.ls, self.rng, self.street = ls, rng, street
         self.destinations, self.car_destinations = destinations, car_destinations
         self.n_peds, self.n_escorts, self.reach = pedestrians, escorts, reach
         self.ahead, self.escort_speed, self.side_share = ahead, escort_speed, side_share
         self.bicycle_share = bicycle_share
-        self.ego, self.junction = ego, junction
+        self.ego, self.junction, self.walker = ego, junction, walker
+        self._nodes = sorted(street.junction_xy)
+        self._node_xy = np.array([street.junction_xy[n] for n in self._nodes]).reshape(-1, 2)
         self.persons: list[str] = []  # own persons alive
         self.cars: list[str] = []  # own cars alive
         self._escorting: set[str] = set()  # the cars that follow the ego's route
@@ -146,6 +153,11 @@ class Focus:
         ego is not on the road right now."""
         if self.ego is None:
             return np.asarray(self.street.junction_xy[self.junction]), None
+        if self.walker:
+            try:
+                return np.asarray(self.ls.person.getPosition(self.ego)), None
+            except self.ls.TraCIException:
+                return None
         try:
             x, y = self.ls.vehicle.getPosition(self.ego)
             angle = np.radians(90.0 - self.ls.vehicle.getAngle(self.ego))
@@ -241,6 +253,8 @@ class Focus:
         s = self.street
         if self.ego is None:
             return self._somewhere_at(self.junction)
+        if self.walker:
+            return self._near_walker()
         spot = self._route_ahead(float(self.rng.uniform(*self.ahead)))
         if spot is None:
             return None
@@ -254,6 +268,23 @@ class Focus:
         if self.rng.random() < 0.5 and edge in s.reverse:  # the sidewalk across the road
             edge, pos = s.reverse[edge], s.length[edge] - pos
         return edge, pos
+
+    def _near_walker(self) -> tuple[str, float] | None:
+        """A start on the robot's sidewalk (either way along it, or across the road), or at
+        the junction nearest to it."""
+        p = self.ls.person
+        road, s = p.getRoadID(self.ego), self.street
+        if road not in s.length or self.rng.random() < self.side_share:
+            xy = np.asarray(p.getPosition(self.ego))
+            near = int(np.argmin(((self._node_xy - xy) ** 2).sum(axis=1)))
+            return self._somewhere_at(self._nodes[near])
+        pos = p.getLanePosition(self.ego) + self.rng.choice([-1.0, 1.0]) * self.rng.uniform(
+            *self.ahead
+        )
+        pos = float(np.clip(pos, 0.5, max(0.5, s.length[road] - 0.5)))
+        if self.rng.random() < 0.5 and road in s.reverse:
+            road, pos = s.reverse[road], max(0.5, s.length[road] - pos)
+        return road, pos
 
     def _somewhere_at(self, junction: str) -> tuple[str, float]:
         edges = self.street.near_junction[junction]
@@ -282,7 +313,7 @@ class Focus:
     def _destination(self) -> str:
         """Where a new person walks: for the ego, half the time the way it drives (an edge
         further along its route, so that it stays in view longer), else anywhere."""
-        if self.ego is not None and self.rng.random() < 0.5:
+        if self.ego is not None and not self.walker and self.rng.random() < 0.5:
             route = self.ls.vehicle.getRoute(self.ego)
             k = self.ls.vehicle.getRouteIndex(self.ego)
             ahead = [e for e in route[k + 1 : k + 4] if e in self.street.walkable]

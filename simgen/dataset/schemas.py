@@ -146,6 +146,12 @@ def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
         frames[name] = sc.ego_pose[:, k]
     frames["extrinsic"] = sc.extrinsic.reshape(T, 12)
     frames["P"] = sc.P.reshape(T, 12)
+    for name, arr in sc.frame_extras.items():  # extra cameras' matrices (simgen.rig)
+        if name in frames:
+            raise SimgenError(f"frame extra {name!r} clashes with a contract column; rename it")
+        frames[name] = np.asarray(arr).reshape(T, -1)
+    if sc.cameras:  # only scenes with extra cameras have the column
+        scenes["cameras"] = [json.dumps(sc.cameras, sort_keys=True)]
 
     flat = np.flatnonzero(sc.present)
     t, i = np.divmod(flat, sc.n_agents)
@@ -205,8 +211,14 @@ def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
                 f"scenes of one shard have different {name} columns ({names} vs {list(part)})"
             )
     for extra in names[len(schema) :]:
-        kind = np.asarray(parts[0][extra]).dtype
-        schema = schema.append(pa.field(extra, pa.from_numpy_dtype(kind)))
+        first = parts[0][extra]
+        if isinstance(first, list):  # a scenes-table extra: JSON text
+            kind = pa.string()
+        elif np.ndim(first) == 2:  # a frames-table extra of k floats a row
+            kind = pa.list_(pa.from_numpy_dtype(np.asarray(first).dtype), np.shape(first)[1])
+        else:
+            kind = pa.from_numpy_dtype(np.asarray(first).dtype)
+        schema = schema.append(pa.field(extra, kind))
     cols: dict[str, Any] = {}
     for field in schema:
         values = [p[field.name] for p in parts]
@@ -317,6 +329,10 @@ def scene_from_columns(
     def stack(*names: str) -> np.ndarray:
         return np.stack([tr[c] for c in names], axis=1)
 
+    frame_extras = {
+        c: np.asarray(v)[order] for c, v in frames.items() if c not in SCHEMAS["frames"].names
+    }
+    cameras = scene_row.get("cameras")
     extras = {}
     for c, v in tr.items():
         if c not in SCHEMAS["tracks"].names:
@@ -358,6 +374,8 @@ def scene_from_columns(
         far=far,
         max_occlusion=max_occlusion,
         map_dir=map_dir,
+        frame_extras=frame_extras,
+        cameras=json.loads(cameras) if cameras else {},
     )
 
 
