@@ -40,7 +40,7 @@ class SensorFrame:
     def apply(self, p: np.ndarray) -> np.ndarray:
         """World points (n, S, 2) metres at the window's first n frames -> (n, S, 2) units."""
         n = len(p)
-        return np.einsum("tij,tsj->tsi", self.R[:n], p - self.o[:n, None]) / self.scale
+        return _rotate(self.R[:n, None], p - self.o[:n, None]) / self.scale
 
     def camera(self, P: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
         """(L, 3, 4) maps of sensor points (x, y, z, 1) units to (u/W, v/H, 1) * w, scaled so
@@ -59,7 +59,24 @@ class SensorFrame:
 def _rot(yaw: np.ndarray) -> np.ndarray:
     """(L,) -> (L, 2, 2) rotations by ``-yaw`` (world -> a frame whose x axis is at ``yaw``)."""
     c, s = np.cos(yaw), np.sin(yaw)
-    return np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+    R = np.empty((len(yaw), 2, 2))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1] = c, s, -s, c
+    return R
+
+
+def _rotate(R: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``R @ d`` over the last axes, ``R`` (..., 2, 2) and ``d`` (..., 2) broadcast (written
+    out: a tenth of ``einsum``'s time on these small arrays, and the same sums)."""
+    out = np.empty(np.broadcast_shapes(R.shape[:-1], d.shape))
+    x, y = d[..., 0], d[..., 1]
+    out[..., 0] = R[..., 0, 0] * x + R[..., 0, 1] * y
+    out[..., 1] = R[..., 1, 0] * x + R[..., 1, 1] * y
+    return out
+
+
+def _zero_nan(a: np.ndarray) -> np.ndarray:
+    """``a`` with NaN as 0 (``np.nan_to_num`` for arrays that hold no infinity, faster)."""
+    return np.where(np.isnan(a), 0.0, a)
 
 
 def resolve_frame(cfg: EnvConfig, moving: bool) -> str:
@@ -102,15 +119,22 @@ def encode(
     """The observation of window ``w`` and its exact ground truth (``info``'s ``truth_*``).
 
     Draws the odometry noise from ``rng`` (only when the camera moves over the window).
+    One pass over the window's arrays: every sensor-frame point (both groups' fixes, the
+    targets' exact positions, the camera) goes through one transform.
     """
     To = cfg.t_obs
     W, H = w.image_size
-    ground = w.ego_pose[:, [0, 1, 3]].astype(np.float64)
-    moving = bool(np.ptp(ground, axis=0).max() > 1e-9)
+    ego = w.ego_pose
+    ground = ego[:, [0, 1, 3]].astype(np.float64, copy=False)
+    moving = bool((ground.max(axis=0) - ground.min(axis=0)).max() > 1e-9)
     noisy = odometry(ground, 1.0 / w.fps, cfg.odometry_noise, rng) if moving else ground
     frame = sensor_frame(resolve_frame(cfg, moving), noisy, w.norm.origin, cfg.gps_scale)
     ins, outs = w.in_sight, w.out_of_sight
+    A, B = len(ins.mask), len(outs.mask)
     px2, px4 = np.array([W, H], float), np.array([W, H, W, H], float)
+    # sensor-frame points: in-sight fixes, out-of-sight fixes, targets' exact xy, the camera
+    pts = np.concatenate([ins.gps, outs.gps, outs.pos[..., :2], ego[:, None, :2]], axis=1)
+    sensor = frame.apply(_zero_nan(pts))
 
     obs: dict[str, np.ndarray] = {}
     vis = ins.visible[:To] & ins.mask[None] & np.isfinite(ins.center2d[:To]).all(-1)
@@ -118,26 +142,24 @@ def encode(
     obs["in_center"] = np.where(vis[..., None], ins.center2d[:To] / px2, 0.0)
     obs["in_box"] = np.where(box_ok[..., None], ins.box2d[:To] / px4, 0.0)
     obs["in_visible"] = vis
-    for key, group in (("in", ins), ("out", outs)):
+    for key, group, sl in (("in", ins, slice(0, A)), ("out", outs, slice(A, A + B))):
         valid = group.gps_valid[:To] & group.present[:To] & group.mask[None]
         valid &= np.isfinite(group.gps[:To]).all(-1)
-        s = frame.apply(np.nan_to_num(group.gps[:To]))
-        obs[f"{key}_gps"] = np.where(valid[..., None], s[:To], 0.0)
+        obs[f"{key}_gps"] = np.where(valid[..., None], sensor[:To, sl], 0.0)
         obs[f"{key}_gps_valid"] = valid
         obs[f"{key}_mask"] = group.mask
         obs[f"{key}_type"] = type_codes(group.agent_type)
-    rel = np.einsum("ij,tj->ti", _rot(noisy[:1, 2])[0], noisy[:To, :2] - noisy[0, :2])
+    rel = _rotate(_rot(noisy[:1, 2]), noisy[:To, :2] - noisy[0, :2])
     obs["ego_motion"] = np.concatenate(
         [rel / cfg.gps_scale, _wrap(noisy[:To, 2:] - noisy[0, 2])], axis=1
     )
     camera = frame.camera(w.P, w.image_size)
-    cam_xy = frame.apply(w.ego_pose[:, None, :2])[:, 0]
     camera_pose = np.concatenate(
         [
-            cam_xy,
-            w.ego_pose[:, 2:3] / cfg.gps_scale,
-            _wrap(w.ego_pose[:, 3:4] - frame.yaw[:, None]),
-            w.ego_pose[:, 4:6],
+            sensor[:, -1],
+            ego[:, 2:3] / cfg.gps_scale,
+            _wrap(ego[:, 3:4] - frame.yaw[:, None]),
+            ego[:, 4:6],
         ],
         axis=1,
     )
@@ -146,22 +168,25 @@ def encode(
         obs["camera_pose"] = camera_pose
     out = {}
     for key, (shape, lo, hi, dtype) in shapes(cfg).items():
-        a = np.clip(np.asarray(obs[key], dtype=np.float64), lo, hi).astype(dtype)
+        a = obs[key]
+        if a.dtype.kind == "f":
+            a = a.clip(lo, hi)  # masks (bool) and type codes lie within their bounds
+        a = a.astype(dtype)
         out[key] = a.reshape(-1) if cfg.flat_obs else a.reshape(shape)
 
     valid = (outs.visual_valid & outs.mask[None] & np.isfinite(outs.center2d).all(-1)).T
-    exact = frame.apply(np.nan_to_num(outs.pos[..., :2]))
+    exact = sensor[:, A + B : A + 2 * B]
     truth = {
         "scene_id": int(w.scene_id),
         "t0": int(w.t0),
         "image_size": (int(W), int(H)),
         "truth_center2d": np.where(valid[..., None], np.swapaxes(outs.center2d, 0, 1), 0.0),
         "truth_valid": valid,
-        "truth_pos": np.nan_to_num(np.swapaxes(outs.pos, 0, 1)),
+        "truth_pos": _zero_nan(np.swapaxes(outs.pos, 0, 1)),
         "truth_sensor": np.where(outs.present.T[..., None], np.swapaxes(exact, 0, 1), 0.0),
         "truth_P": w.P.copy(),
         "truth_camera": camera,
         "truth_camera_pose": camera_pose,
-        "truth_ego_pose": w.ego_pose.copy(),
+        "truth_ego_pose": ego.copy(),
     }
     return out, truth

@@ -18,7 +18,11 @@ from ost_env.config import ConfigError, EnvConfig
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
 from simgen.window_cut import Window
-from simgen.window_index import WindowIndex
+from simgen.window_index import SceneWindows, WindowIndex
+
+# An episode reads its scene once (each is served once per pass), so the reader's cache
+# needs to hold a few scenes only; a small one also keeps its bookkeeping cheap.
+CACHE_BYTES = 16 << 20
 
 
 class Source(Protocol):
@@ -34,16 +38,26 @@ class Source(Protocol):
 
 
 class LazyEpisode(Sequence):
-    """A replay episode: the index's windows ``ks``, cut from the cached shard when read."""
+    """A replay episode: the index's windows of scene ``scene_id`` in start order, sliced
+    from the scene's grids (read and built at the first access); pickles as the scene id."""
 
-    def __init__(self, source: ReplaySource, ks: np.ndarray):
-        self.source, self.ks = source, ks
+    def __init__(self, source: ReplaySource, scene_id: int):
+        self.source, self.scene_id = source, int(scene_id)
+        self._windows: SceneWindows | None = None
+
+    def __getstate__(self) -> dict:
+        return {"source": self.source, "scene_id": self.scene_id, "_windows": None}
+
+    def _scene(self) -> SceneWindows:
+        if self._windows is None:
+            self._windows = self.source.index.scene_windows(self.scene_id)
+        return self._windows
 
     def __len__(self) -> int:
-        return len(self.ks)
+        return len(self.source.index.scene_range(self.scene_id))
 
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
-        return self.source.index[int(self.ks[j])]
+        return self._scene()[j]
 
 
 class ReplaySource:
@@ -74,7 +88,7 @@ class ReplaySource:
         cfg = self.cfg
         root = Path(cfg.dataset).expanduser()
         try:
-            self.dataset = Dataset(root)
+            self.dataset = Dataset(root, cache_bytes=CACHE_BYTES)
             frames = int(self.dataset.manifest["config"]["frames"])
             if frames < cfg.length:
                 raise ConfigError(
@@ -90,7 +104,7 @@ class ReplaySource:
                 index_dir=cfg.index_dir,
             )
             self.index = index.split(cfg.split)
-            entries = [self.index.entry(k)[0] for k in range(len(self.index))]
+            self.scene_ids = self.index.scene_ids()
         except ConfigError:
             raise
         except SimgenError as exc:
@@ -100,15 +114,12 @@ class ReplaySource:
                 f"OST env replay of {root}: the dataset is corrupt or unreadable ({exc}); "
                 "generate it again"
             ) from None
-        if not entries:
+        if not len(self.scene_ids):
             raise ConfigError(
                 f"OST env config: {root} has no usable window in its {cfg.split} split under "
                 f"the {cfg.protocol} protocol with t_obs={cfg.t_obs}, t_pred={cfg.t_pred}; "
                 "use another split or protocol, or generate more scenes"
             )
-        sid = np.asarray(entries, dtype=np.int64)
-        self.scene_ids, first = np.unique(sid, return_index=True)
-        self._bounds = np.append(first, len(sid))
         chunk = {s: r["chunk"] for r in self.dataset.shards for s in r["scene_ids"]}
         self._shard = np.array([chunk[int(s)] for s in self.scene_ids], dtype=np.int64)
 
@@ -123,7 +134,7 @@ class ReplaySource:
                 [rng.permutation(parts[k]) for k in rng.permutation(len(parts))]
             )
         j, self.queue = int(self.queue[0]), self.queue[1:]
-        return LazyEpisode(self, np.arange(self._bounds[j], self._bounds[j + 1]))
+        return LazyEpisode(self, int(self.scene_ids[j]))
 
     def close(self) -> None:
         pass

@@ -22,6 +22,7 @@ import dataclasses
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from simgen.dataset.files import atomic_write
-from simgen.dataset.reader import Dataset
+from simgen.dataset.reader import Dataset, SceneRows
 from simgen.dataset.schemas import EGO_POSE, RowGrid, table_columns
 from simgen.errors import SimgenError
 from simgen.window_cut import Window, assemble, slot_columns, slot_labels
@@ -277,6 +278,17 @@ class WindowIndex:
         """(n,) the distinct scene ids with windows in this index (or split)."""
         return np.unique(self._scene[self._rows])
 
+    def scene_range(self, scene_id: int) -> range:
+        """The positions ``k`` of scene ``scene_id``'s windows in this index (or split), in
+        start-frame order (windows are ordered by scene, then start); empty if it has none."""
+        lo, hi = np.searchsorted(self._scene[self._rows], [int(scene_id), int(scene_id) + 1])
+        return range(int(lo), int(hi))
+
+    def scene_windows(self, scene_id: int) -> SceneWindows:
+        """The windows of scene ``scene_id`` (``scene_range``), cut when read from grids of
+        the scene built once: the same windows as ``index[k]``, cheaper read in a row."""
+        return SceneWindows(self, scene_id)
+
     def counts(self) -> dict[str, Any]:
         """Windows and scenes per split, and agents dropped beyond the slots."""
         rows = self._rows
@@ -325,27 +337,78 @@ class WindowIndex:
         bl = np.zeros((L * S, 1 + len(_FLAGS)), dtype=bool)
         bl[flat, 0] = True
         bl[flat, 1:] = flags
+        return _SceneFrames(rows).window(self, (scene_id, t0, choice), fl, bl)
+
+
+class _SceneFrames:
+    """A scene's per-frame arrays and agent labels, and the window made from joint-slot rows."""
+
+    def __init__(self, rows: SceneRows):
+        fr, self.meta = rows.frames, rows.meta
+        self.frame, self.time = fr["frame"], fr["time"]
+        self.P = fr["P"].reshape(-1, 3, 4)
+        self.ego = np.stack([fr[c] for c in EGO_POSE], axis=1)
+        self.labels = (rows.agent_id, rows.agent_type)  # (N,) in agent-column order
+
+    def window(
+        self, index: WindowIndex, entry: tuple[int, int, Choice], fl: np.ndarray, bl: np.ndarray
+    ) -> Window:
+        """Window ``entry`` (scene_id, t0, choice) from floats ``fl`` (L * S, _FLOATS) and
+        flags ``bl`` (L * S, present + _FLAGS) on the joint slots of :func:`slot_columns`."""
+        (scene_id, t0, choice), cfg, meta = entry, index.config, self.meta
+        L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
+        cols, slots = slot_columns(choice, cfg)
         grids = {"present": bl[:, 0].reshape(L, S)}
-        for j, name in enumerate(("visible", "in_front", "gps_valid")):
+        for j, name in enumerate(_FLAGS):
             grids[name] = bl[:, 1 + j].reshape(L, S)
         for name, (a, b) in _FLOAT_FIELDS.items():
             grids[name] = fl[:, a:b].reshape(L, S, b - a)
-        fr = rows.frames
-        f0, f1 = np.searchsorted(fr["frame"], [t0, t0 + L])
-        meta = rows.meta
+        f0 = int(np.searchsorted(self.frame, t0))
         return assemble(
             scene_id=scene_id,
             t0=t0,
-            protocol=self.protocol,
+            protocol=index.protocol,
             cfg=cfg,
             fps=meta["fps"],
             image_size=(meta["width"], meta["height"]),
             K=np.asarray(meta["K"], dtype=np.float64).reshape(3, 3),
-            P=fr["P"][f0:f1].reshape(L, 3, 4).copy(),
-            time=fr["time"][f0:f1].copy(),
-            ego_pose=np.stack([fr[c][f0:f1] for c in EGO_POSE], axis=1),
+            P=self.P[f0 : f0 + L].copy(),
+            time=self.time[f0 : f0 + L].copy(),
+            ego_pose=self.ego[f0 : f0 + L].copy(),
             grids=grids,
-            agent_id=slot_labels(rows.agent_id, cols, slots, S),
-            agent_type=slot_labels(rows.agent_type, cols, slots, S),
+            agent_id=slot_labels(self.labels[0], cols, slots, S),
+            agent_type=slot_labels(self.labels[1], cols, slots, S),
             choice=choice,
         )
+
+
+class SceneWindows(Sequence):
+    """One scene's windows of an index (:meth:`WindowIndex.scene_windows`): the scene's rows
+    are read and laid on dense ``(T, N)`` grids once, and each window is sliced from them
+    (what ``index[k]`` gives, without searching the rows again)."""
+
+    def __init__(self, index: WindowIndex, scene_id: int):
+        self.index, self.scene_id = index, int(scene_id)
+        self.ks = index.scene_range(scene_id)
+        if not self.ks:  # no window here: nothing to read
+            return
+        rows = index.dataset.scene_rows(self.scene_id, _TRACK_COLUMNS)
+        g, flags = rows.grid, rows.stacked(_FLAGS)
+        self._fl = g.grid(rows.stacked(_FLOATS), np.nan)  # (T, N, _FLOATS)
+        self._fl[..., _VISUAL][~g.grid(flags[:, 1], False)] = np.nan  # image positions in front
+        self._bl = g.grid(np.c_[np.ones(len(flags), dtype=bool), flags], False)  # (T, N, 4)
+        self._frames = _SceneFrames(rows)
+
+    def __len__(self) -> int:
+        return len(self.ks)
+
+    def __getitem__(self, j: int) -> Window:  # type: ignore[override]
+        entry = self.index.entry(self.ks[j])
+        t0, choice, cfg = entry[1], entry[2], self.index.config
+        L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
+        cols, slots = slot_columns(choice, cfg)
+        fl = np.full((L, S, len(_FLOATS)), np.nan)
+        fl[:, slots] = self._fl[t0 : t0 + L, cols]
+        bl = np.zeros((L, S, 1 + len(_FLAGS)), dtype=bool)
+        bl[:, slots] = self._bl[t0 : t0 + L, cols]
+        return self._frames.window(self.index, entry, fl.reshape(L * S, -1), bl.reshape(L * S, -1))

@@ -326,6 +326,26 @@ def test_index_windows_are_the_scenes_arrays(tiny_dataset, tmp_path):
         np.testing.assert_array_equal(w.P, sc.P[t0 : t0 + L])
 
 
+def test_scene_windows_are_the_scenes_windows_in_order(tiny_dataset, tmp_path):
+    """scene_range / scene_windows (the env's per-scene reads) give each scene's windows:
+    the index's positions of that scene found by a scan, cut as in-memory scenes cut them."""
+    ds = Dataset(tiny_dataset)
+    for protocol in ("natural", "masked"):
+        index = WindowIndex(ds, protocol, TINY_CFG, index_dir=tmp_path)
+        for view in (index, index.split("train")):
+            entries = [view.entry(k) for k in range(len(view))]
+            for sid in ds.scene_ids:
+                ks = [k for k, e in enumerate(entries) if e[0] == sid]
+                assert list(view.scene_range(sid)) == ks
+                windows = view.scene_windows(sid)
+                assert len(windows) == len(ks)
+                for j, k in enumerate(ks):
+                    _, t0, choice = entries[k]
+                    want = cut_window(ds.scene(sid), t0, choice, protocol, TINY_CFG)
+                    assert_window_equal(windows[j], want)
+        assert len(index.scene_range(10**9)) == 0 and len(index.scene_windows(-1)) == 0
+
+
 def test_split_by_scene():
     split = SplitConfig(seed=3)
     sids = np.arange(20000)
