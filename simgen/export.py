@@ -2,6 +2,7 @@
 
     python -m simgen.export data/sim --format ost-pkl --out vifi_like.pkl
     python -m simgen.export data/sim --format jrdb-pkl --out jrdb_like.pkl --agents 0
+    python -m simgen.export data/jrdb --format jrdb-pkl --out jrdb_sim.pkl   # panorama pixels
 
 Layouts and choices: :mod:`simgen.dataset.export`.
 """
@@ -12,8 +13,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from simgen.dataset import Dataset
 from simgen.dataset.export import FORMATS, export
 from simgen.errors import SimgenError, cli_errors
+from simgen.panorama import panorama_view
+from simgen.window_cut import scene_windows
 from simgen.window_index import WindowIndex
 from simgen.windows import WindowConfig
 
@@ -36,6 +40,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the masked protocol's draws (0)")
     p.add_argument("--index-dir", type=Path, default=None, help="where to keep the window index")
+    p.add_argument(
+        "--view", choices=("auto", "camera", "panorama"), default="auto",
+        help="whose pixels: the scene's camera, or its panorama (datasets of --preset jrdb); "
+        "auto (default): the panorama for jrdb-pkl where the dataset has one, else the camera",
+    )  # fmt: skip
     return p.parse_args(argv)
 
 
@@ -43,6 +52,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride).validate()
+    ds = Dataset(args.dataset)
+    has_pano = bool(ds.config.camera.panorama)
+    view = args.view
+    if view == "auto":
+        view = "panorama" if has_pano and args.format == "jrdb-pkl" else "camera"
+    if view == "panorama":
+        if not has_pano:
+            raise SimgenError(
+                f"{args.dataset} has no panorama; generate it with --preset jrdb, or pass --view camera"
+            )
+        # Windows cut from each scene seen through its panorama (in-sight = in the panorama),
+        # with the masked protocol's draws of the window index (same seed and config).
+        windows = (
+            w for sc in ds for w in scene_windows(panorama_view(sc), "masked", cfg, args.seed)
+        )
+        n = export(windows, args.format, args.out, args.agents, frame="robot")
+        print(f"wrote {n} windows to {args.out} ({args.format}, panorama pixels)")
+        return 0
     index = WindowIndex(args.dataset, "masked", cfg, seed=args.seed, index_dir=args.index_dir)
     if len(index) == 0:
         raise SimgenError(

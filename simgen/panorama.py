@@ -38,12 +38,14 @@ too, or by buildings on the horizontal ray from the centre).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from simgen import camera as cam
 from simgen.errors import SimgenError
+from simgen.scene import Scene
 from simgen.visibility import GRID, BuildingIndex
 
 
@@ -225,3 +227,33 @@ def occlusion(
         hidden |= blocked[None]
     occ.reshape(-1)[flat] = hidden.reshape(9, M).sum(axis=0) / 9.0
     return occ
+
+
+def panorama_view(scene: Scene) -> Scene:
+    """The scene seen through its panorama: ``center2d``, ``box2d``, ``depth`` (the range),
+    ``in_front``, ``in_fov``, ``occlusion`` and ``visible`` from the ``pano_*`` columns, and
+    ``image_size`` the panorama's, so that windows cut from it (``simgen.window_cut``) are in
+    panorama pixels. ``K`` and ``P`` are NaN: no 3 x 4 matrix maps points to a cylinder."""
+    ex = scene.extras
+    if "pano_u" not in ex or "panorama" not in scene.cameras:
+        raise SimgenError(
+            f"scene {scene.scene_id} has no panorama columns; generate it with --preset jrdb "
+            "(or --set camera.panorama=jrdb)"
+        )
+    d = scene.cameras["panorama"]
+    rho = ex["pano_range"]
+    with np.errstate(invalid="ignore"):
+        in_front = scene.present & (rho > scene.near)
+    return dataclasses.replace(
+        scene,
+        image_size=(int(d["width"]), int(d["height"])),
+        K=np.full((3, 3), np.nan),
+        P=np.full_like(scene.P, np.nan),
+        center2d=np.stack([ex["pano_u"], ex["pano_v"]], axis=-1),
+        box2d=np.stack([ex[f"pano_{k}"] for k in ("x1", "y1", "x2", "y2")], axis=-1),
+        depth=rho,
+        in_front=in_front,
+        in_fov=ex["pano_in_fov"],
+        occlusion=ex["pano_occlusion"].astype(np.float64),
+        visible=ex["pano_visible"],
+    )

@@ -184,3 +184,42 @@ def test_a_robot_has_no_escorts(capsys, tmp_path):
     args = ["--n", "1", "--out", str(tmp_path / "x"), "--set", "traffic.ego_kind=robot"]
     assert main(args) == 2
     assert "set traffic.escorts=0" in capsys.readouterr().err
+
+
+def test_jrdb_pkl_of_a_jrdb_dataset_is_in_panorama_pixels_and_the_robot_frame(jrdb, tmp_path):
+    import pickle
+
+    from simgen.export import main as export_main
+
+    out = tmp_path / "jrdb.pkl"
+    args = [str(jrdb), "--format", "jrdb-pkl", "--out", str(out), "--t-obs", "10"]
+    assert export_main([*args, "--t-pred", "10", "--stride", "5", "--agents", "0"]) == 0
+    boxes, centres = pickle.load(open(out, "rb"))
+    assert boxes and all(b.shape[0] == 20 and b.shape[2] == 4 for b in boxes)
+    t, fr = tracks_with_frames(jrdb)
+    # every exported box is a stored panorama box [left, top, width, height]
+    stored = np.stack(
+        [t["pano_x1"], t["pano_y1"], t["pano_x2"] - t["pano_x1"], t["pano_y2"] - t["pano_y1"]], -1
+    ).astype(np.float32)
+    seen = np.concatenate([b.reshape(-1, 4) for b in boxes])
+    seen = seen[seen[:, 2] > 0]
+    assert len(seen) and (seen[:, 0] + seen[:, 2] > 752).any()  # wider than the front camera
+    keys = {tuple(r) for r in np.round(stored[np.isfinite(stored).all(1)], 2)}
+    assert all(tuple(r) in keys for r in np.round(seen, 2))
+    # every centre is a stored fix in the robot's frame at its frame: x ahead, y left
+    dx, dy = t["gps_x"] - fr["ego_x"], t["gps_y"] - fr["ego_y"]
+    c, s = np.cos(fr["ego_yaw"]), np.sin(fr["ego_yaw"])
+    robot = np.stack([c * dx + s * dy, -s * dx + c * dy], -1).astype(np.float32)
+    keys = {tuple(r) for r in np.round(robot, 2)}
+    got = np.concatenate([x.reshape(-1, 3) for x in centres])
+    assert all(tuple(r) in keys for r in np.round(got[:, :2], 2))
+    np.testing.assert_allclose(got[:, 2], -1.2, atol=1e-6)  # ground below the 1.2 m rig
+
+
+def test_view_panorama_needs_a_panorama(tiny_dataset, tmp_path, capsys):
+    from simgen.export import main as export_main
+
+    args = [str(tiny_dataset), "--format", "jrdb-pkl", "--out", str(tmp_path / "x.pkl")]
+    assert export_main([*args, "--view", "panorama"]) == 2
+    err = capsys.readouterr().err
+    assert "has no panorama" in err and len(err.strip().splitlines()) == 1

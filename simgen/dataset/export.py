@@ -10,6 +10,12 @@
 * ``jrdb-pkl`` (JRDB's ``jrdb.pkl``): a tuple ``(boxes_2d, centres_3d)`` of window lists,
   ``[L, N, 4]`` boxes ``[left, top, width, height]`` pixels (-1 where not in sight) and
   ``[L, N, 3]`` the noisy fix (x, y) and the exact height, metres about the camera.
+  Windows of a panorama (``simgen.panorama.panorama_view``, what ``python -m simgen.export``
+  uses for datasets with one, as ``--preset jrdb`` makes) are in panorama pixels (3760 x
+  480; a box across the seam has ``left + width > 3760``, as the panorama's columns say) and
+  their centres in the robot's frame at each frame, as JRDB's lidar boxes are (``frame=
+  "robot"``): x ahead, y to the left of the camera, z the agent's ground point below the
+  camera (``-1.2`` m on flat ground for the 1.2 m rig).
 
 The agents of a window are its in-sight and out-of-sight agents under the ``masked``
 protocol that are present at every frame of it, in agent-id order; ``agents`` keeps windows with
@@ -44,8 +50,10 @@ def _hold(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.where(ok.any(axis=0)[None, :, None], out, 0.0)
 
 
-def _window_arrays(w: Any, agents: int) -> dict[str, np.ndarray] | None:
-    """(L, N, ...) arrays of one window's agents, or None with fewer than ``agents``."""
+def _window_arrays(w: Any, agents: int, frame: str = "world") -> dict[str, np.ndarray] | None:
+    """(L, N, ...) arrays of one window's agents, or None with fewer than ``agents``;
+    ``frame`` world: fixes about the camera's first position; robot: in the camera's frame
+    at each frame (x ahead, y left)."""
     groups = [(w.in_sight, w.in_sight.n), (w.out_of_sight, w.out_of_sight.n)]
     ids = np.concatenate([g.agent_id[:n] for g, n in groups])
     whole = np.concatenate([g.present[:, :n].all(axis=0) for g, n in groups])
@@ -63,9 +71,16 @@ def _window_arrays(w: Any, agents: int) -> dict[str, np.ndarray] | None:
     box = cat("box2d")
     seen &= np.isfinite(box).all(-1)
     x1, y1, x2, y2 = (box[..., k] for k in range(4))
-    origin = np.array([*w.ego_pose[0, :2], 0.0])
-    gps = _hold(cat("gps") - origin[:2], cat("gps_valid"))
-    z = cat("pos")[..., 2:] - origin[2]
+    if frame == "robot":
+        ego = w.ego_pose[:, None]  # (L, 1, 6)
+        d = _hold(cat("gps"), cat("gps_valid")) - ego[..., :2]
+        c, s = np.cos(ego[..., 3]), np.sin(ego[..., 3])
+        gps = np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
+        z = cat("pos")[..., 2:] - ego[..., 2:3]
+    else:
+        origin = np.array([*w.ego_pose[0, :2], 0.0])
+        gps = _hold(cat("gps") - origin[:2], cat("gps_valid"))
+        z = cat("pos")[..., 2:] - origin[2]
     fill = lambda a: np.where(seen[..., None], a, -1.0).astype(np.float32)  # noqa: E731
     return {
         "ltrb_hw": fill(np.stack([x1, y1, y2 - y1, x2 - x1], -1)),
@@ -75,17 +90,24 @@ def _window_arrays(w: Any, agents: int) -> dict[str, np.ndarray] | None:
     }
 
 
-def export(windows: Iterable[Any], fmt: str, out: str | os.PathLike, agents: int = 3) -> int:
+def export(
+    windows: Iterable[Any],
+    fmt: str,
+    out: str | os.PathLike,
+    agents: int = 3,
+    frame: str = "world",
+) -> int:
     """Write ``windows`` (:class:`~simgen.window_cut.Window`, masked protocol) to ``out`` in
-    layout ``fmt``; returns the number written. (The window index is the caller's, so that
-    this package does not import it: :mod:`simgen.export` builds it.)"""
+    layout ``fmt``, positions in ``frame`` (world or robot, see :func:`_window_arrays`);
+    returns the number written. (The window index is the caller's, so that this package
+    does not import it: :mod:`simgen.export` builds it.)"""
     if fmt not in FORMATS:
         raise SimgenError(f"unknown export format {fmt!r}; use one of: {', '.join(FORMATS)}")
     if agents < 0:
         raise SimgenError(f"--agents must be >= 0, got {agents}")
     rows = []
     for w in windows:
-        arrs = _window_arrays(w, agents)
+        arrs = _window_arrays(w, agents, frame)
         if arrs is not None:
             rows.append((w, arrs))
     if not rows:
