@@ -49,6 +49,7 @@ class EnvConfig:
     stride: int = 10  # frames the window moves per step
     max_in_sight: int = 8  # in-sight slots (more agents are left out)
     max_out_of_sight: int = 4  # out-of-sight slots (the targets)
+    masked_targets: int = 1  # masked protocol: targets per window (1 to max_out_of_sight)
     window_seed: int = 0  # seed of the masked protocol's target draws (replay)
     # -- observation ---------------------------------------------------------------------
     sensor_frame: str = "auto"  # ego | window | world; auto: ego (moving camera), world (fixed)
@@ -101,6 +102,12 @@ class EnvConfig:
             isinstance(self.t_pred, int) and self.t_pred >= 0,
             f"t_pred must be an integer >= 0, got {self.t_pred!r}",
         )
+        need(
+            isinstance(self.masked_targets, int)
+            and 1 <= self.masked_targets <= self.max_out_of_sight,
+            f"masked_targets must be an integer from 1 to max_out_of_sight "
+            f"({self.max_out_of_sight}), got {self.masked_targets!r}",
+        )
         need(self.max_in_sight >= 2, "max_in_sight must be >= 2 (the task needs two pairs)")
         need(
             isinstance(self.episode_frames, int) and self.episode_frames >= self.length,
@@ -129,6 +136,7 @@ class EnvConfig:
             max_in_sight=self.max_in_sight,
             max_out_of_sight=self.max_out_of_sight,
             gps_scale=self.gps_scale,
+            masked_targets=self.masked_targets,
         ).validate()
 
     def to_dict(self) -> dict[str, Any]:

@@ -79,10 +79,13 @@ class SplitConfig:
 def index_key(ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: SplitConfig) -> str:
     """The hash that names an index file (16 hex digits)."""
     shards = [[r["chunk"], {t: f["sha256"] for t, f in r["files"].items()}] for r in ds.shards]
+    config = dataclasses.asdict(cfg)
+    if config["masked_targets"] == 1:  # the default keeps the keys made before the option
+        del config["masked_targets"]
     spec = {
         "version": INDEX_VERSION,
         "protocol": protocol,
-        "config": dataclasses.asdict(cfg),
+        "config": config,
         "seed": int(seed),
         "split": dataclasses.asdict(split),
         "shards": shards,

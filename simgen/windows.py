@@ -11,11 +11,11 @@ Two protocols decide which is which:
   of the camera (so that their exact projection exists) in at least ``min_truth`` of the
   window's frames. A window is usable with ``min_in_sight`` in-sight and ``min_out_of_sight``
   out-of-sight agents.
-* ``masked`` (the OST paper's): out-of-sight agents are drawn at random among the agents
-  *seen over the window* (present at every frame of it and visible in at least
-  ``min_visible`` of them), so their ground truth lies in the image; the other agents that
-  meet the in-sight rule are in sight. A window is usable with ``min_in_sight +
-  min_out_of_sight`` agents seen over the window.
+* ``masked`` (the OST paper's): ``masked_targets`` out-of-sight agents (1 by default, as in
+  the paper) are drawn at random among the agents *seen over the window* (present at every
+  frame of it and visible in at least ``min_visible`` of them), so their ground truth lies
+  in the image; the other agents that meet the in-sight rule are in sight. A window is
+  usable with ``min_in_sight + masked_targets`` agents seen over the window.
 
 :func:`classify` applies these rules to a scene's ``(T, N)`` masks for every start at once
 (cumulative sums over time, no loop over windows); the generator's end-of-run report and the
@@ -48,6 +48,7 @@ class WindowConfig:
     max_in_sight: int = 16  # a Window's in-sight slots (more are dropped, counted)
     max_out_of_sight: int = 8  # its out-of-sight slots
     gps_scale: float = 50.0  # metres per normalised unit (Window.normalised)
+    masked_targets: int = 1  # masked: targets drawn per window (min_out_of_sight..max_out_of_sight)
 
     @property
     def length(self) -> int:
@@ -74,6 +75,12 @@ class WindowConfig:
             self.max_out_of_sight >= self.min_out_of_sight,
             f"max_out_of_sight ({self.max_out_of_sight}) must be at least "
             f"min_out_of_sight ({self.min_out_of_sight})",
+        )
+        need(
+            isinstance(self.masked_targets, int)
+            and self.min_out_of_sight <= self.masked_targets <= self.max_out_of_sight,
+            f"masked_targets must be an integer from min_out_of_sight ({self.min_out_of_sight}) "
+            f"to max_out_of_sight ({self.max_out_of_sight}), got {self.masked_targets!r}",
         )
         need(self.gps_scale > 0, f"window gps_scale must be > 0 metres, got {self.gps_scale}")
         for name in ("min_visible", "min_truth"):
@@ -117,7 +124,7 @@ def usable_counts(
     if protocol == "natural":
         return (n_in_sight >= cfg.min_in_sight) & (n_hidden >= cfg.min_out_of_sight)
     if protocol == "masked":
-        return n_seen >= cfg.min_in_sight + cfg.min_out_of_sight
+        return n_seen >= cfg.min_in_sight + cfg.masked_targets
     raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
 
 
@@ -189,7 +196,7 @@ def choose(
     """The agents of window ``w`` of ``classes`` (a usable one) under ``protocol``.
 
     natural: out-of-sight = the ``hidden`` agents, in-sight = the other ``in_sight`` ones.
-    masked: ``cfg.min_out_of_sight`` agents drawn without replacement among the ``seen``
+    masked: ``cfg.masked_targets`` agents drawn without replacement among the ``seen``
     ones (in agent-id order) by :func:`masked_rng`; in-sight = the other ``in_sight`` ones.
     Candidates are taken in agent-id order, so the choice does not depend on the order of
     the scene's agent columns; beyond the maxima the last ones in that order are dropped.
@@ -204,7 +211,7 @@ def choose(
     elif protocol == "masked":
         pool = by_id(np.flatnonzero(classes.seen[w]))
         rng = masked_rng(seed, scene_id, classes.starts[w])
-        out = by_id(pool[rng.choice(len(pool), size=cfg.min_out_of_sight, replace=False)])
+        out = by_id(pool[rng.choice(len(pool), size=cfg.masked_targets, replace=False)])
     else:
         raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
     cand = classes.in_sight[w].copy()

@@ -172,6 +172,28 @@ def test_choose_by_hand():
         assert [IDS[i] for i in c.in_sight] == [x for x in ["a", "d", "e"] if x != pick]
 
 
+def test_masked_targets_by_hand():
+    """masked_targets=2: two of the seen a, d, e drawn (numpy's generator from (seed,
+    scene_id, t0)), the third in sight; a window then needs 2 + 2 agents seen, so the start
+    with three seen agents is usable with one target and not with two."""
+    two = dataclasses.replace(CFG, masked_targets=2, max_out_of_sight=2).validate()
+    cl = classify(*hand_masks(), CFG)
+    agent_id = np.array(IDS, dtype=object)
+    for seed in range(6):
+        drawn = np.random.default_rng([seed, 7, 4]).choice(3, 2, replace=False)
+        picks = sorted(["a", "d", "e"][k] for k in drawn)
+        c = choose(cl, 2, agent_id, "masked", two, seed, 7)
+        assert [IDS[i] for i in c.out_of_sight] == picks
+        assert [IDS[i] for i in c.in_sight] == [x for x in ["a", "d", "e"] if x not in picks]
+    n_seen = cl.seen.sum(axis=1)
+    assert n_seen[2] == 3
+    assert cl.usable("masked", CFG)[2] and not cl.usable("masked", two)[2]
+    assert (cl.usable("masked", two) == (n_seen >= 4)).all()
+    for bad in (0, 3):
+        with pytest.raises(SimgenError, match="masked_targets"):
+            dataclasses.replace(two, masked_targets=bad).validate()
+
+
 def test_masked_is_reproducible_and_depends_on_seed():
     sc = hand_scene()
     draws = {}
