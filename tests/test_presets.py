@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -223,3 +224,31 @@ def test_view_panorama_needs_a_panorama(tiny_dataset, tmp_path, capsys):
     assert export_main([*args, "--view", "panorama"]) == 2
     err = capsys.readouterr().err
     assert "has no panorama" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_presets_statistics_by_hand(tmp_path):
+    import pickle
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.bench_presets import read_layout, window_stats
+
+    # one JRDB-layout window, 30 frames, 2 agents: agent 0 walks 1.5 m/s straight out from
+    # the robot from 10 m (its box bottom where a 1.2 m camera puts the ground), agent 1
+    # stands at 4 m, out of sight
+    F, L = 3760 / (2 * math.pi), 30
+    r = 10.0 + 1.5 * np.arange(L) / 15.0
+    boxes = np.full((L, 2, 4), -1.0, np.float32)
+    bottom = 240 + F * 1.2 / r
+    boxes[:, 0] = np.stack(
+        [np.full(L, 1870.0), bottom - 50, np.full(L, 20.0), np.full(L, 50.0)], -1
+    )
+    centres = np.zeros((L, 2, 3), np.float32)
+    centres[:, 0, 0], centres[:, 1, 0] = r, 4.0
+    path = tmp_path / "j.pkl"
+    pickle.dump(([boxes], [centres]), open(path, "wb"))
+    row = window_stats("jrdb", *read_layout("jrdb", path))
+    assert row["agents/window"] == "2.0" and row["in sight"] == "50%"
+    assert row["speed m/s"] == "0.75"  # the median of the two agents' 1.5 and 0 m/s
+    assert row["implied camera height m"] == "1.20"
+    assert row["box h px by range 0-5/5-10/10-20/20-30/30+ m"] == "-/-/50/-/-"
