@@ -1,4 +1,8 @@
-"""``render_mode="rgb_array"``: one window as a bird's-eye panel beside the image plane.
+"""Rendering: one window as a bird's-eye panel beside the image plane.
+
+``render_mode="rgb_array"`` returns the picture; ``render_mode="human"`` shows it in a
+pygame window (:class:`HumanViewer`), which needs a display: where none is found
+(:func:`has_display`) the env refuses the mode at ``make`` with one sentence.
 
 Drawn with matplotlib's Agg canvas (no display, no pyplot state) in simgen's preview
 colours (:mod:`simgen.render.panels`): in-sight agents green, out-of-sight orange, the
@@ -10,6 +14,9 @@ scored on this window) solid, observed part thick, predicted part thin.
 """
 
 from __future__ import annotations
+
+import os
+import sys
 
 import numpy as np
 
@@ -69,3 +76,56 @@ def render_window(w: Window, action_px: np.ndarray | None = None) -> np.ndarray:
     right.set_title("image (px): truth dashed, action solid", fontsize=10)
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def has_display() -> bool:
+    """Whether a window can be shown: on Linux and the BSDs an X11 or Wayland display is
+    named (``DISPLAY`` / ``WAYLAND_DISPLAY``) or SDL is told where to draw
+    (``SDL_VIDEODRIVER``); macOS and Windows always have one."""
+    if sys.platform.startswith(("darwin", "win")):
+        return True
+    return any(os.environ.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"))
+
+
+def human_problem() -> str | None:
+    """Why ``render_mode="human"`` cannot work here (one sentence), or None if it can."""
+    if not has_display():
+        return (
+            "OST env: render_mode='human' needs a display and none is set (DISPLAY or "
+            "WAYLAND_DISPLAY); use render_mode='rgb_array' and save or show the frames yourself"
+        )
+    try:
+        import pygame  # noqa: F401  (highway-env's dependency)
+    except ImportError:
+        return "OST env: render_mode='human' needs pygame (pip install pygame)"
+    return None
+
+
+class HumanViewer:
+    """A pygame window showing one picture at a time (opened at the first :meth:`show`)."""
+
+    def __init__(self, fps: float):
+        self.fps = fps
+        self.screen = None
+        self.clock = None
+
+    def show(self, picture: np.ndarray) -> None:
+        """Draw ``picture`` (H, W, 3) uint8 and wait out the frame at ``fps``."""
+        import pygame
+
+        if self.screen is None:
+            pygame.display.init()
+            pygame.display.set_caption("OST env")
+            self.screen = pygame.display.set_mode(picture.shape[1::-1])
+            self.clock = pygame.time.Clock()
+        pygame.event.pump()  # keeps the window responsive
+        self.screen.blit(pygame.surfarray.make_surface(picture.transpose(1, 0, 2)), (0, 0))
+        pygame.display.flip()
+        self.clock.tick(self.fps)
+
+    def close(self) -> None:
+        if self.screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            self.screen = None

@@ -423,7 +423,18 @@ def test_fitted_camera_maps_exact_positions_near_their_projections(dataset):
     assert np.median(errors) < 300, errors  # px, in a 1280 x 720 image
 
 
-def test_rgb_array_render_and_the_render_check(dataset):
+class NoWait:
+    """A pygame clock that does not wait (the human mode's frames come at render_fps = 1)."""
+
+    def tick(self, fps: float = 0) -> int:
+        return 0
+
+
+def test_rgb_array_render_and_the_render_check(dataset, monkeypatch):
+    import pygame
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # the check makes "human" too: a display
+    monkeypatch.setattr(pygame.time, "Clock", NoWait)  # no 1 s frames here
     env = gym.make("OST-Urban-v0", config=replay(dataset), render_mode="rgb_array")
     env.reset(seed=0)
     before = env.render()

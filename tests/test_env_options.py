@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 import pytest
 from test_env import dataset, replay  # noqa: F401  (the module's small generated dataset)
 
@@ -30,3 +31,43 @@ def test_masked_targets_sets_the_targets_per_window(dataset):  # noqa: F811
     assert "\n" not in str(exc.value)
     with pytest.raises(ConfigError, match="masked_targets"):
         gym.make("OST-Urban-v0", config=replay(dataset, masked_targets=0))
+
+
+def test_human_render_without_a_display_refuses_in_one_sentence(dataset, monkeypatch):  # noqa: F811
+    import ost_env.render
+
+    monkeypatch.setattr(ost_env.render, "has_display", lambda: False)
+    with pytest.raises(gym.error.Error, match="needs a display") as exc:
+        gym.make("OST-Urban-v0", config=replay(dataset), render_mode="human")
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.count(". ") == 0 and "rgb_array" in msg
+
+
+def test_human_render_shows_the_rgb_array_picture(dataset, monkeypatch):  # noqa: F811
+    """With a display (SDL's dummy driver stands in for one), reset and every step show in
+    the window exactly the picture that an rgb_array env gives for the same window."""
+    import pygame
+
+    from ost_env.render import has_display
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    assert has_display()
+    human = gym.make("OST-Urban-v0", config=replay(dataset), render_mode="human")
+    human.unwrapped._viewer.fps = 1000  # do not wait out 1 s per frame here
+    pictures = gym.make("OST-Urban-v0", config=replay(dataset), render_mode="rgb_array")
+
+    def shown() -> np.ndarray:
+        return pygame.surfarray.array3d(pygame.display.get_surface()).transpose(1, 0, 2)
+
+    human.reset(seed=1)
+    pictures.reset(seed=1)
+    assert np.array_equal(shown(), pictures.render())
+    first = shown()
+    action = human.action_space.sample()
+    assert human.step(action)[0] is not None and human.render() is None
+    pictures.step(action)
+    assert np.array_equal(shown(), pictures.render()) and not np.array_equal(shown(), first)
+    human.close()
+    assert not pygame.display.get_init()

@@ -41,13 +41,15 @@ class UrbanEnv(gym.Env):
     Args:
         config: overrides of :func:`ost_env.config.default_config` (a dict; unknown keys
             and impossible values raise :class:`ost_env.config.ConfigError`).
-        render_mode: None or ``"rgb_array"`` (:meth:`render` returns an H x W x 3 uint8
+        render_mode: None, ``"rgb_array"`` (:meth:`render` returns an H x W x 3 uint8
             picture of the last scored window with the action over the ground truth, or of
-            the current window before the first step; see :mod:`ost_env.render`).
+            the current window before the first step; see :mod:`ost_env.render`) or
+            ``"human"`` (the same picture shown in a window after every reset and step, at
+            ``render_fps``; needs a display, else refused at ``make`` in one sentence).
     """
 
     # One step moves the window by ``stride`` frames: 1 s at the defaults, so 1 frame/s.
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 1}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 1}
     variant: dict[str, Any] = {}  # the registered id's options, under the user's config
 
     @classmethod
@@ -58,8 +60,17 @@ class UrbanEnv(gym.Env):
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise gym.error.Error(
-                f"OST env: render_mode {render_mode!r} is not supported; use None or 'rgb_array'"
+                f"OST env: render_mode {render_mode!r} is not supported; use None, 'rgb_array' "
+                "or 'human'"
             )
+        self._viewer = None
+        if render_mode == "human":
+            from ost_env.render import HumanViewer, human_problem
+
+            problem = human_problem()
+            if problem:
+                raise gym.error.Error(problem)
+            self._viewer = HumanViewer(self.metadata["render_fps"])
         self.render_mode = render_mode
         self._scored: tuple[Window, np.ndarray] | None = None  # last scored window, action px
         self.config: EnvConfig = merge(self.default_config(), config)
@@ -112,6 +123,8 @@ class UrbanEnv(gym.Env):
         self._j = 0
         self._scored = None
         self._show(0)
+        if self.render_mode == "human":
+            self.render()
         return self._obs, dict(self._truth)
 
     def step(
@@ -146,21 +159,27 @@ class UrbanEnv(gym.Env):
         else:
             self._j += 1
             self._show(self._j)
+        if self.render_mode == "human":
+            self.render()
         return self._obs, reward, terminated, False, {**self._truth, **parts, **scored}
 
     def render(self) -> np.ndarray | None:
-        """``rgb_array``: (400, 960, 3) uint8; None when ``render_mode`` is None."""
+        """``rgb_array``: (400, 960, 3) uint8; ``human``: shown, None; no mode: None."""
         if self.render_mode is None:
             return None
         if self._obs is None:
             raise gym.error.ResetNeeded("OST env: call reset() before render()")
         from ost_env.render import render_window
 
-        if self._scored is not None:
-            return render_window(*self._scored)
-        return render_window(self.window)
+        picture = render_window(*self._scored) if self._scored else render_window(self.window)
+        if self.render_mode == "human":
+            self._viewer.show(picture)
+            return None
+        return picture
 
     def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
         if self._source is not None:
             self._source.close()
             self._source = None
