@@ -252,3 +252,13 @@ def test_bench_presets_statistics_by_hand(tmp_path):
     assert row["speed m/s"] == "0.75"  # the median of the two agents' 1.5 and 0 m/s
     assert row["implied camera height m"] == "1.20"
     assert row["box h px by range 0-5/5-10/10-20/20-30/30+ m"] == "-/-/50/-/-"
+
+
+def test_jrdb_same_seed_same_dataset_whatever_the_workers(jrdb, tmp_path):
+    from conftest import assert_same_dataset
+
+    other = tmp_path / "again"
+    run_generate([*JRDB_FLAGS, "--out", other, "--workers", "2", "--scenes-per-sim", "1"])
+    one = tmp_path / "one"
+    run_generate([*JRDB_FLAGS, "--out", one, "--scenes-per-sim", "1"])
+    assert_same_dataset(one, other)
