@@ -1,4 +1,9 @@
-"""A :class:`simgen.Window` -> the observation dict and the exact ground truth for ``info``.
+"""Windows -> the observation dicts and the exact ground truth for ``info``.
+
+An episode's windows are stacked once (:class:`Slots`, from :class:`simgen.Window` objects
+or sliced straight from a scene's grids) and :class:`Encoder` computes at once, for all of
+them, every part of the observation that takes no random draw; a step then does only the
+odometry draw and the sensor-frame transforms (:meth:`Encoder.__call__`).
 
 The sensor frame (``sensor_frame``) decides where the noisy fixes are expressed, from the
 ego's *noisy* pose (its odometry: a random walk of ``odometry_noise`` m/sqrt(s) in x and y
@@ -42,18 +47,18 @@ class SensorFrame:
         n = len(p)
         return _rotate(self.R[:n, None], p - self.o[:n, None]) / self.scale
 
-    def camera(self, P: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
+    def camera(self, DP: np.ndarray) -> np.ndarray:
         """(L, 3, 4) maps of sensor points (x, y, z, 1) units to (u/W, v/H, 1) * w, scaled so
-        that ``w`` is the depth in units."""
-        L = len(P)
+        that ``w`` is the depth in units; ``DP`` (L, 3, 4) is ``diag(1/W, 1/H, 1) @ P``."""
+        L = len(DP)
         S = np.zeros((L, 4, 4))
         S[:, :2, :2] = self.scale * np.transpose(self.R, (0, 2, 1))
         S[:, :2, 3] = self.o
         S[:, 2, 2] = self.scale
         S[:, 3, 3] = 1.0
-        W, H = image_size
-        C = np.diag([1.0 / W, 1.0 / H, 1.0]) @ P @ S
-        return C / np.linalg.norm(C[:, 2, :3], axis=1)[:, None, None]
+        C = DP @ S
+        c = C[:, 2, :3]
+        return C / np.sqrt(np.add.reduce(c * c, axis=1))[:, None, None]  # np.linalg.norm's sums
 
 
 def _rot(yaw: np.ndarray) -> np.ndarray:
@@ -71,6 +76,15 @@ def _rotate(R: np.ndarray, d: np.ndarray) -> np.ndarray:
     x, y = d[..., 0], d[..., 1]
     out[..., 0] = R[..., 0, 0] * x + R[..., 0, 1] * y
     out[..., 1] = R[..., 1, 0] * x + R[..., 1, 1] * y
+    return out
+
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    """(..., k) -> (...) bool: every component finite (``np.isfinite(a).all(-1)``, without
+    numpy's slow reduction over a short axis)."""
+    out = np.isfinite(a[..., 0])
+    for i in range(1, a.shape[-1]):
+        out &= np.isfinite(a[..., i])
     return out
 
 
@@ -113,80 +127,173 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+@dataclass(frozen=True)
+class Slots:
+    """``n`` windows of one config stacked on the joint slot axis (in-sight slots
+    ``0..A-1``, then out-of-sight ones), as :class:`simgen.Window` holds them: bools
+    ``present``, ``visible``, ``gps_valid``, ``visual_valid`` (n, L, S); floats ``pos``
+    (n, L, S, 3), ``gps`` (n, L, S, 2), ``center2d`` (n, L, S, 2), ``box2d`` (n, L, S, 4)
+    (NaN where there is nothing); ``mask`` (n, S) bool; ``type_code`` (n, S) int8; ``P``
+    (n, L, 3, 4); ``ego_pose`` (n, L, 6); ``scene_id``, ``t0`` (n,)."""
+
+    present: np.ndarray
+    visible: np.ndarray
+    gps_valid: np.ndarray
+    visual_valid: np.ndarray
+    pos: np.ndarray
+    gps: np.ndarray
+    center2d: np.ndarray
+    box2d: np.ndarray
+    mask: np.ndarray
+    type_code: np.ndarray
+    P: np.ndarray
+    ego_pose: np.ndarray
+    scene_id: np.ndarray
+    t0: np.ndarray
+    image_size: tuple[int, int]
+    fps: float
+
+
+def stack_windows(windows: list[Window]) -> Slots:
+    """:class:`Slots` of ``windows`` (at least one, all of one config and scene size)."""
+
+    def both(name: str) -> np.ndarray:
+        def joint(w: Window) -> np.ndarray:
+            a, b = getattr(w.in_sight, name), getattr(w.out_of_sight, name)
+            return np.concatenate([a, b], axis=0 if a.ndim == 1 else 1)
+
+        return np.stack([joint(w) for w in windows])
+
+    names = ("present", "visible", "gps_valid", "visual_valid", "pos", "gps", "center2d")
+    return Slots(
+        **{name: both(name) for name in (*names, "box2d", "mask")},
+        type_code=np.stack([type_codes(types) for types in both("agent_type")]),
+        P=np.stack([w.P for w in windows]),
+        ego_pose=np.stack([w.ego_pose for w in windows]),
+        scene_id=np.array([w.scene_id for w in windows]),
+        t0=np.array([w.t0 for w in windows]),
+        image_size=windows[0].image_size,
+        fps=windows[0].fps,
+    )
+
+
+class Encoder:
+    """The observations and truths of an episode's windows (:class:`Slots`) under ``cfg``:
+    ``encoder(j, rng)`` is window ``j``'s (see :func:`encode`). What takes no random draw
+    is computed here for every window at once."""
+
+    def __init__(self, slots: Slots, cfg: EnvConfig):
+        self.cfg, self.slots, self.shapes = cfg, slots, shapes(cfg)
+        To, A, B = cfg.t_obs, cfg.max_in_sight, cfg.max_out_of_sight
+        self.A, self.B = A, B
+        W, H = slots.image_size
+        px2, px4 = np.array([W, H], float), np.array([W, H, W, H], float)
+        mask, ego = slots.mask, slots.ego_pose
+        self.ground = ego[..., [0, 1, 3]].astype(np.float64, copy=False)
+        self.moving = (self.ground.max(axis=1) - self.ground.min(axis=1)).max(axis=-1) > 1e-9
+        self.origin = ego[:, To - 1, :2]  # Window.norm.origin
+        # sensor-frame points: in-sight fixes, out-of-sight fixes, targets' exact xy, camera
+        pts = [slots.gps, slots.pos[:, :, A:, :2], ego[:, :, None, :2]]
+        self.pts = _zero_nan(np.concatenate(pts, axis=2))
+        c2, b4 = slots.center2d[:, :To, :A], slots.box2d[:, :To, :A]
+        vis = slots.visible[:, :To, :A] & mask[:, None, :A] & _finite(c2)
+        box_ok = vis & _finite(b4)
+        valid = slots.gps_valid[:, :To] & slots.present[:, :To] & mask[:, None]
+        self.valid = valid & _finite(slots.gps[:, :To])  # (n, To, S)
+        fixed = {
+            "in_center": np.where(vis[..., None], c2 / px2, 0.0),
+            "in_box": np.where(box_ok[..., None], b4 / px4, 0.0),
+            "in_visible": vis,
+            "in_gps_valid": self.valid[..., :A],
+            "in_mask": mask[:, :A],
+            "in_type": slots.type_code[:, :A],
+            "out_gps_valid": self.valid[..., A:],
+            "out_mask": mask[:, A:],
+            "out_type": slots.type_code[:, A:],
+        }
+        self.fixed = {key: self._final(key, a) for key, a in fixed.items()}
+        self.DP = np.diag([1.0 / W, 1.0 / H, 1.0]) @ slots.P
+        outs = slice(A, A + B)
+        tvalid = slots.visual_valid[..., outs] & mask[:, None, outs]
+        tvalid &= _finite(slots.center2d[..., outs, :])
+        self.truth_valid = np.swapaxes(tvalid, 1, 2)  # (n, B, L)
+        c2 = np.swapaxes(slots.center2d[..., outs, :], 1, 2)
+        self.truth_center2d = np.where(self.truth_valid[..., None], c2, 0.0)
+        self.truth_pos = _zero_nan(np.swapaxes(slots.pos[..., outs, :], 1, 2))
+        self.present_out = np.swapaxes(slots.present[..., outs], 1, 2)
+
+    def _final(self, key: str, a: np.ndarray) -> np.ndarray:
+        """Observation key ``key`` of every window: clipped to its bounds, its dtype, its
+        shape (``flat_obs``: 1-D)."""
+        shape, lo, hi, dtype = self.shapes[key]
+        if a.dtype.kind == "f":
+            a = a.clip(lo, hi)  # masks (bool) and type codes lie within their bounds
+        a = a.astype(dtype)
+        return a.reshape((len(a), -1) if self.cfg.flat_obs else (len(a), *shape))
+
+    def __len__(self) -> int:
+        return len(self.ground)
+
+    def __call__(
+        self, j: int, rng: np.random.Generator
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Window ``j``'s observation and truth; draws its odometry noise from ``rng``."""
+        cfg, sl, A, B = self.cfg, self.slots, self.A, self.B
+        To, ego, moving = cfg.t_obs, sl.ego_pose[j], bool(self.moving[j])
+        ground = self.ground[j]
+        noisy = odometry(ground, 1.0 / sl.fps, cfg.odometry_noise, rng) if moving else ground
+        origin = (float(self.origin[j, 0]), float(self.origin[j, 1]))
+        frame = sensor_frame(resolve_frame(cfg, moving), noisy, origin, cfg.gps_scale)
+        sensor = frame.apply(self.pts[j])
+        valid = self.valid[j]
+        drawn = {
+            "in_gps": np.where(valid[:, :A, None], sensor[:To, :A], 0.0),
+            "out_gps": np.where(valid[:, A:, None], sensor[:To, A : A + B], 0.0),
+        }
+        rel = _rotate(_rot(noisy[:1, 2]), noisy[:To, :2] - noisy[0, :2])
+        drawn["ego_motion"] = np.concatenate(
+            [rel / cfg.gps_scale, _wrap(noisy[:To, 2:] - noisy[0, 2])], axis=1
+        )
+        camera = frame.camera(self.DP[j])
+        camera_pose = np.concatenate(
+            [
+                sensor[:, -1],
+                ego[:, 2:3] / cfg.gps_scale,
+                _wrap(ego[:, 3:4] - frame.yaw[:, None]),
+                ego[:, 4:6],
+            ],
+            axis=1,
+        )
+        if cfg.expose_camera:
+            drawn["camera"] = camera
+            drawn["camera_pose"] = camera_pose
+        obs = {}
+        for key in self.shapes:
+            obs[key] = self.fixed[key][j].copy() if key in self.fixed else None
+            if key in drawn:
+                obs[key] = self._final(key, drawn[key][None])[0]
+        exact = np.swapaxes(sensor[:, A + B : A + 2 * B], 0, 1)
+        truth = {
+            "scene_id": int(sl.scene_id[j]),
+            "t0": int(sl.t0[j]),
+            "image_size": (int(sl.image_size[0]), int(sl.image_size[1])),
+            "truth_center2d": self.truth_center2d[j].copy(),
+            "truth_valid": self.truth_valid[j].copy(),
+            "truth_pos": self.truth_pos[j].copy(),
+            "truth_sensor": np.where(self.present_out[j][..., None], exact, 0.0),
+            "truth_P": sl.P[j].copy(),
+            "truth_camera": camera,
+            "truth_camera_pose": camera_pose,
+            "truth_ego_pose": ego.copy(),
+        }
+        return obs, truth
+
+
 def encode(
     w: Window, cfg: EnvConfig, rng: np.random.Generator
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The observation of window ``w`` and its exact ground truth (``info``'s ``truth_*``).
 
     Draws the odometry noise from ``rng`` (only when the camera moves over the window).
-    One pass over the window's arrays: every sensor-frame point (both groups' fixes, the
-    targets' exact positions, the camera) goes through one transform.
     """
-    To = cfg.t_obs
-    W, H = w.image_size
-    ego = w.ego_pose
-    ground = ego[:, [0, 1, 3]].astype(np.float64, copy=False)
-    moving = bool((ground.max(axis=0) - ground.min(axis=0)).max() > 1e-9)
-    noisy = odometry(ground, 1.0 / w.fps, cfg.odometry_noise, rng) if moving else ground
-    frame = sensor_frame(resolve_frame(cfg, moving), noisy, w.norm.origin, cfg.gps_scale)
-    ins, outs = w.in_sight, w.out_of_sight
-    A, B = len(ins.mask), len(outs.mask)
-    px2, px4 = np.array([W, H], float), np.array([W, H, W, H], float)
-    # sensor-frame points: in-sight fixes, out-of-sight fixes, targets' exact xy, the camera
-    pts = np.concatenate([ins.gps, outs.gps, outs.pos[..., :2], ego[:, None, :2]], axis=1)
-    sensor = frame.apply(_zero_nan(pts))
-
-    obs: dict[str, np.ndarray] = {}
-    vis = ins.visible[:To] & ins.mask[None] & np.isfinite(ins.center2d[:To]).all(-1)
-    box_ok = vis & np.isfinite(ins.box2d[:To]).all(-1)
-    obs["in_center"] = np.where(vis[..., None], ins.center2d[:To] / px2, 0.0)
-    obs["in_box"] = np.where(box_ok[..., None], ins.box2d[:To] / px4, 0.0)
-    obs["in_visible"] = vis
-    for key, group, sl in (("in", ins, slice(0, A)), ("out", outs, slice(A, A + B))):
-        valid = group.gps_valid[:To] & group.present[:To] & group.mask[None]
-        valid &= np.isfinite(group.gps[:To]).all(-1)
-        obs[f"{key}_gps"] = np.where(valid[..., None], sensor[:To, sl], 0.0)
-        obs[f"{key}_gps_valid"] = valid
-        obs[f"{key}_mask"] = group.mask
-        obs[f"{key}_type"] = type_codes(group.agent_type)
-    rel = _rotate(_rot(noisy[:1, 2]), noisy[:To, :2] - noisy[0, :2])
-    obs["ego_motion"] = np.concatenate(
-        [rel / cfg.gps_scale, _wrap(noisy[:To, 2:] - noisy[0, 2])], axis=1
-    )
-    camera = frame.camera(w.P, w.image_size)
-    camera_pose = np.concatenate(
-        [
-            sensor[:, -1],
-            ego[:, 2:3] / cfg.gps_scale,
-            _wrap(ego[:, 3:4] - frame.yaw[:, None]),
-            ego[:, 4:6],
-        ],
-        axis=1,
-    )
-    if cfg.expose_camera:
-        obs["camera"] = camera
-        obs["camera_pose"] = camera_pose
-    out = {}
-    for key, (shape, lo, hi, dtype) in shapes(cfg).items():
-        a = obs[key]
-        if a.dtype.kind == "f":
-            a = a.clip(lo, hi)  # masks (bool) and type codes lie within their bounds
-        a = a.astype(dtype)
-        out[key] = a.reshape(-1) if cfg.flat_obs else a.reshape(shape)
-
-    valid = (outs.visual_valid & outs.mask[None] & np.isfinite(outs.center2d).all(-1)).T
-    exact = sensor[:, A + B : A + 2 * B]
-    truth = {
-        "scene_id": int(w.scene_id),
-        "t0": int(w.t0),
-        "image_size": (int(W), int(H)),
-        "truth_center2d": np.where(valid[..., None], np.swapaxes(outs.center2d, 0, 1), 0.0),
-        "truth_valid": valid,
-        "truth_pos": _zero_nan(np.swapaxes(outs.pos, 0, 1)),
-        "truth_sensor": np.where(outs.present.T[..., None], np.swapaxes(exact, 0, 1), 0.0),
-        "truth_P": w.P.copy(),
-        "truth_camera": camera,
-        "truth_camera_pose": camera_pose,
-        "truth_ego_pose": ego.copy(),
-    }
-    return out, truth
+    return Encoder(stack_windows([w]), cfg)(0, rng)

@@ -21,7 +21,8 @@ def score(
     pred: np.ndarray, truth: np.ndarray, valid: np.ndarray, t_obs: int, reward_scale: float
 ) -> dict[str, float | int]:
     """The reward and its parts (see the module docstring)."""
-    d2 = np.sum((np.asarray(pred, np.float64) - np.asarray(truth, np.float64)) ** 2, axis=-1)
+    d = np.asarray(pred, np.float64) - np.asarray(truth, np.float64)
+    d2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]  # np.sum's sum, without its overhead
     d2 = np.where(valid, d2, 0.0)
     obs, fut = valid[:, :t_obs], valid[:, t_obs:]
     n_d, n_p = int(obs.sum()), int(fut.sum())

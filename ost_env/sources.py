@@ -15,10 +15,12 @@ from typing import Protocol
 import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
+from ost_env.observe import Slots
+from ost_env.spaces import type_codes
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
 from simgen.window_cut import Window
-from simgen.window_index import SceneWindows, WindowIndex
+from simgen.window_index import FLOAT_FIELDS, SceneWindows, WindowIndex
 
 # An episode reads its scene once (each is served once per pass), so the reader's cache
 # needs to hold a few scenes only; a small one also keeps its bookkeeping cheap.
@@ -38,15 +40,16 @@ class Source(Protocol):
 
 
 class LazyEpisode(Sequence):
-    """A replay episode: the index's windows of scene ``scene_id`` in start order, sliced
-    from the scene's grids (read and built at the first access); pickles as the scene id."""
+    """A replay episode: the index's windows of scene ``scene_id`` in start order, gathered
+    from the scene's rows (read at the first access); pickles as the scene id."""
 
     def __init__(self, source: ReplaySource, scene_id: int):
         self.source, self.scene_id = source, int(scene_id)
+        self.ks = source.index.scene_range(scene_id)
         self._windows: SceneWindows | None = None
 
     def __getstate__(self) -> dict:
-        return {"source": self.source, "scene_id": self.scene_id, "_windows": None}
+        return {**self.__dict__, "_windows": None}
 
     def _scene(self) -> SceneWindows:
         if self._windows is None:
@@ -54,10 +57,33 @@ class LazyEpisode(Sequence):
         return self._windows
 
     def __len__(self) -> int:
-        return len(self.source.index.scene_range(self.scene_id))
+        return len(self.ks)
 
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
         return self._scene()[j]
+
+    def slots(self) -> Slots:
+        """The episode's windows stacked (:class:`ost_env.observe.Slots`), gathered from the
+        scene's rows for all windows at once (the values :class:`Window` holds)."""
+        sw = self._scene()
+        t0, cols, used, fl, bl = sw.gather(range(len(sw)))
+        fr, meta = sw.frames, sw.frames.meta
+        f = np.searchsorted(fr.frame, t0)[:, None] + np.arange(self.source.cfg.length)
+        return Slots(
+            present=bl[..., 0],
+            visible=bl[..., 1],
+            gps_valid=bl[..., 3],
+            visual_valid=bl[..., 0] & bl[..., 2],
+            **{name: fl[..., a:b] for name, (a, b) in FLOAT_FIELDS.items()},
+            mask=used,
+            type_code=np.where(used, type_codes(fr.labels[1])[cols], 0).astype(np.int8),
+            P=fr.P[f],
+            ego_pose=fr.ego[f],
+            scene_id=np.full(len(t0), self.scene_id),
+            t0=t0,
+            image_size=(int(meta["width"]), int(meta["height"])),
+            fps=float(meta["fps"]),
+        )
 
 
 class ReplaySource:

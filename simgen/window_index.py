@@ -45,7 +45,7 @@ _COLUMNS = ["scene_id", "frame", "agent_id", "visible", "in_front"]
 _META = b"simgen.window_index"
 # The track columns a window reads, side by side: floats (FIELDS' name -> column range).
 _FLOATS = ("x", "y", "z", "gps_x", "gps_y", "u", "v", "x1", "y1", "x2", "y2")
-_FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 11)}
+FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 11)}
 _VISUAL = slice(5, 11)
 _FLAGS = ("visible", "in_front", "gps_valid")
 _TRACK_COLUMNS = (*_FLOATS, *_FLAGS)  # what a window is cut from (the reader adds the keys)
@@ -252,7 +252,7 @@ class WindowIndex:
                     f"cannot write the window index to {folder} ({exc.strerror}); "
                     "pass index_dir= a writable folder"
                 ) from None
-        self.table = table
+        self.table, self._last = table, None  # _last: the SceneWindows last read
         self._rows = np.arange(table.num_rows)
         self._scene = table["scene_id"].to_numpy()
         self._t0 = table["t0"].to_numpy().astype(np.int64)
@@ -275,6 +275,7 @@ class WindowIndex:
         view = object.__new__(WindowIndex)
         view.__dict__.update(self.__dict__)
         view._rows = self._rows[self._split[self._rows] == SPLITS.index(name)]
+        view._last = None  # its positions differ
         return view
 
     def scene_ids(self) -> np.ndarray:
@@ -284,7 +285,8 @@ class WindowIndex:
     def scene_range(self, scene_id: int) -> range:
         """The positions ``k`` of scene ``scene_id``'s windows in this index (or split), in
         start-frame order (windows are ordered by scene, then start); empty if it has none."""
-        lo, hi = np.searchsorted(self._scene[self._rows], [int(scene_id), int(scene_id) + 1])
+        rows = np.searchsorted(self._scene, [int(scene_id), int(scene_id) + 1])  # all rows
+        lo, hi = np.searchsorted(self._rows, rows)  # their positions in this view
         return range(int(lo), int(hi))
 
     def scene_windows(self, scene_id: int) -> SceneWindows:
@@ -313,34 +315,14 @@ class WindowIndex:
         return int(self._scene[r]), int(self._t0[r]), choice
 
     def __getitem__(self, k: int) -> Window:
-        scene_id, t0, choice = self.entry(k)
-        return self._cut(scene_id, t0, choice)
+        scene_id, k = self.entry(k)[0], k % len(self)  # (entry checks the range)
+        if self._last is None or self._last.scene_id != scene_id:  # one scene memo
+            self._last = SceneWindows(self, scene_id)
+        return self._last[k - self._last.ks.start]
 
     def windows(self, ks: list[int]) -> list[Window]:
         """A batch of windows, in the order given."""
         return [self[k] for k in ks]
-
-    def _cut(self, scene_id: int, t0: int, choice: Choice) -> Window:
-        cfg = self.config
-        rows = self.dataset.scene_rows(scene_id, _TRACK_COLUMNS)
-        L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
-        cols, slots = slot_columns(choice, cfg)
-        tr, g = rows.tracks, rows.grid
-        lo, hi = np.searchsorted(tr["frame"], [t0, t0 + L])
-        slot_of = np.full(g.shape[1], -1, dtype=np.int64)
-        slot_of[cols] = slots
-        s = slot_of[g.i[lo:hi]]
-        keep = np.flatnonzero(s >= 0)
-        r = lo + keep
-        flat = (g.t[r] - t0) * S + s[keep]
-        fl = np.full((L * S, len(_FLOATS)), np.nan)
-        fl[flat] = rows.stacked(_FLOATS)[r]
-        flags = rows.stacked(_FLAGS)[r]
-        fl[flat[~flags[:, 1]], _VISUAL] = np.nan  # no image position unless in front
-        bl = np.zeros((L * S, 1 + len(_FLAGS)), dtype=bool)
-        bl[flat, 0] = True
-        bl[flat, 1:] = flags
-        return _SceneFrames(rows).window(self, (scene_id, t0, choice), fl, bl)
 
 
 class _SceneFrames:
@@ -364,7 +346,7 @@ class _SceneFrames:
         grids = {"present": bl[:, 0].reshape(L, S)}
         for j, name in enumerate(_FLAGS):
             grids[name] = bl[:, 1 + j].reshape(L, S)
-        for name, (a, b) in _FLOAT_FIELDS.items():
+        for name, (a, b) in FLOAT_FIELDS.items():
             grids[name] = fl[:, a:b].reshape(L, S, b - a)
         f0 = int(np.searchsorted(self.frame, t0))
         return assemble(
@@ -387,8 +369,9 @@ class _SceneFrames:
 
 class SceneWindows(Sequence):
     """One scene's windows of an index (:meth:`WindowIndex.scene_windows`): the scene's rows
-    are read and laid on dense ``(T, N)`` grids once, and each window is sliced from them
-    (what ``index[k]`` gives, without searching the rows again)."""
+    are read once, with a dense ``(T, N)`` grid of their row numbers, and windows are
+    gathered from them (:meth:`gather`; ``sw[j]`` is what ``index[k]`` gives, without
+    searching the rows again)."""
 
     def __init__(self, index: WindowIndex, scene_id: int):
         self.index, self.scene_id = index, int(scene_id)
@@ -396,22 +379,40 @@ class SceneWindows(Sequence):
         if not self.ks:  # no window here: nothing to read
             return
         rows = index.dataset.scene_rows(self.scene_id, _TRACK_COLUMNS)
-        g, flags = rows.grid, rows.stacked(_FLAGS)
-        self._fl = g.grid(rows.stacked(_FLOATS), np.nan)  # (T, N, _FLOATS)
-        self._fl[..., _VISUAL][~g.grid(flags[:, 1], False)] = np.nan  # image positions in front
-        self._bl = g.grid(np.c_[np.ones(len(flags), dtype=bool), flags], False)  # (T, N, 4)
-        self._frames = _SceneFrames(rows)
+        R, flags = len(rows.grid.t), rows.stacked(_FLAGS)
+        self.row = rows.grid.grid(np.arange(R), R)  # (T, N) row numbers, R where absent
+        # row R is nothing: NaN floats, False flags; image positions NaN unless in front
+        self.floats = np.concatenate([rows.stacked(_FLOATS), np.full((1, 11), np.nan)])
+        self.floats[np.flatnonzero(~flags[:, 1]), _VISUAL] = np.nan
+        self.flags = np.zeros((R + 1, 4), dtype=bool)  # present, visible, in_front, gps_valid
+        self.flags[:R, 0], self.flags[:R, 1:] = True, flags
+        self.frames = _SceneFrames(rows)
 
     def __len__(self) -> int:
         return len(self.ks)
 
+    def gather(self, js: Sequence[int]) -> tuple[np.ndarray, ...]:
+        """Windows ``js`` (positions in this scene, >= 0) at once: start frames ``t0`` (n,),
+        agent columns ``cols`` and ``used`` slots (n, S) on the joint slot axis, floats
+        (n, L, S, 11) in ``FLOAT_FIELDS`` layout (NaN where nothing; image positions also
+        unless in front) and flags (n, L, S, 4): present, visible, in_front, gps_valid."""
+        ix, cfg = self.index, self.index.config
+        rows = ix._rows[self.ks.start + np.asarray(js, dtype=np.int64)]  # rows of the table
+        cols = np.zeros((len(rows), cfg.max_in_sight + cfg.max_out_of_sight), dtype=np.int64)
+        used = np.zeros(cols.shape, dtype=bool)
+        for lists, first in ((ix._in, 0), (ix._out, cfg.max_in_sight)):  # slot_columns' layout
+            lo = lists.offsets[rows]
+            n = lists.offsets[rows + 1] - lo
+            w = np.repeat(np.arange(len(rows)), n)  # window and place of each listed agent
+            k = np.arange(n.sum()) - np.repeat(n.cumsum() - n, n)
+            cols[w, first + k], used[w, first + k] = lists.values[np.repeat(lo, n) + k], True
+        t0 = ix._t0[rows]
+        t = (t0[:, None] + np.arange(cfg.length))[:, :, None]
+        r = np.where(used[:, None], self.row[t, cols[:, None]], len(self.flags) - 1)
+        return t0, cols, used, self.floats[r], self.flags[r]
+
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
-        entry = self.index.entry(self.ks[j])
-        t0, choice, cfg = entry[1], entry[2], self.index.config
-        L, S = cfg.length, cfg.max_in_sight + cfg.max_out_of_sight
-        cols, slots = slot_columns(choice, cfg)
-        fl = np.full((L, S, len(_FLOATS)), np.nan)
-        fl[:, slots] = self._fl[t0 : t0 + L, cols]
-        bl = np.zeros((L, S, 1 + len(_FLAGS)), dtype=bool)
-        bl[:, slots] = self._bl[t0 : t0 + L, cols]
-        return self._frames.window(self.index, entry, fl.reshape(L * S, -1), bl.reshape(L * S, -1))
+        k = self.ks[j]
+        _, _, used, fl, bl = self.gather([k - self.ks.start])
+        fl, bl = (a.reshape(used.size * self.index.config.length, -1) for a in (fl, bl))
+        return self.frames.window(self.index, self.index.entry(k), fl, bl)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import gymnasium.utils.env_checker
 import numpy as np
 import pytest
 from test_env import dataset, replay  # noqa: F401  (the module's small generated dataset)
@@ -71,3 +72,34 @@ def test_human_render_shows_the_rgb_array_picture(dataset, monkeypatch):  # noqa
     assert np.array_equal(shown(), pictures.render()) and not np.array_equal(shown(), first)
     human.close()
     assert not pygame.display.get_init()
+
+
+@pytest.mark.parametrize("extra", [{}, {"flat_obs": True, "protocol": "natural"}])
+def test_replay_episodes_observe_what_the_scenes_windows_give(dataset, extra):  # noqa: F811
+    """The env gathers an episode's windows at once from the scene's rows; the same windows
+    cut from the in-memory scene (simgen.window_cut) and encoded one by one give exactly the
+    same observations and truths (no odometry noise, so no draw differs)."""
+    from ost_env.observe import encode
+    from simgen.dataset.reader import Dataset
+    from simgen.window_cut import cut_window
+
+    config = replay(dataset, odometry_noise=0.0, expose_camera=True, **extra)
+    env = gym.make("OST-Urban-v0", config=config).unwrapped
+    ds, rng = Dataset(dataset), np.random.default_rng(0)
+    index = env._source.index
+    checked = 0
+    obs, info = env.reset(seed=3)
+    for _ in range(25):
+        k = index.scene_range(info["scene_id"]).start + env._j
+        sid, t0, choice = index.entry(k)
+        assert (sid, t0) == (info["scene_id"], info["t0"])
+        w = cut_window(ds.scene(sid), t0, choice, env.config.protocol, index.config)
+        want_obs, want_truth = encode(w, env.config, rng)
+        assert gym.utils.env_checker.data_equivalence(obs, want_obs, exact=True)
+        truth = {k: info[k] for k in want_truth}  # a step's info also holds the score
+        assert gym.utils.env_checker.data_equivalence(truth, want_truth, exact=True)
+        checked += 1
+        obs, _, term, _, info = env.step(env.action_space.sample())
+        if term:
+            obs, info = env.reset()
+    assert checked == 25

@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 from ost_env.config import EnvConfig, merge
-from ost_env.observe import encode
+from ost_env.observe import Encoder, stack_windows
 from ost_env.reward import score
 from ost_env.sources import Source, make_source
 from ost_env.spaces import action_space, action_to_pixels, expand_action, observation_space
@@ -79,6 +79,7 @@ class UrbanEnv(gym.Env):
         self._build_spaces()
         self._check_source()  # a bad dataset fails at make
         self._episode: Sequence[Window] = ()
+        self._encoder: Encoder | None = None  # the episode's observations (built at _show)
         self._j = 0
         self._obs: dict[str, np.ndarray] | None = None
         self._truth: dict[str, Any] = {}
@@ -120,6 +121,7 @@ class UrbanEnv(gym.Env):
             self._source.restart(self.np_random)
             self._fresh = False
         self._episode = self._source.episode(self.np_random)
+        self._encoder = None
         self._j = 0
         self._scored = None
         self._show(0)
@@ -188,7 +190,11 @@ class UrbanEnv(gym.Env):
     # -- helpers -------------------------------------------------------------------------
     def _show(self, j: int) -> None:
         """Make window ``j`` of the episode the current observation."""
-        self._obs, self._truth = encode(self._episode[j], self.config, self.np_random)
+        if self._encoder is None:  # the episode's arrays, stacked once
+            slots = getattr(self._episode, "slots", None)
+            slots = slots() if slots else stack_windows(list(self._episode))
+            self._encoder = Encoder(slots, self.config)
+        self._obs, self._truth = self._encoder(j, self.np_random)
 
     @property
     def window(self) -> Window:
@@ -202,7 +208,8 @@ class UrbanEnv(gym.Env):
                 "a live OST env cannot be pickled or copied (it holds this process's libsumo "
                 "simulation); pickle a replay env (config={'dataset': PATH}) or make a new one"
             )
-        return dict(self.__dict__)  # a replay source pickles its order, not its dataset
+        # a replay source pickles its order, not its dataset; the encoder is rebuilt
+        return {**self.__dict__, "_encoder": None}
 
 
 class UrbanNaturalEnv(UrbanEnv):
