@@ -7,8 +7,8 @@
   so the DLT fits the 3x3 ground homography that is that projection without it), applies it
   to the out-of-sight agents' fixes over the observed frames (gaps filled linearly) and to a
   constant-velocity continuation of them for the future.
-* :class:`KalmanFitted`: the same on Kalman-smoothed tracks (a constant-velocity RTS
-  smoother of every slot's fixes, in sight and out of sight).
+* :class:`KalmanFitted`: the same on Kalman-smoothed tracks (:mod:`ost_env.smooth`: an
+  RTS smoother of every slot's fresh fixes with its device's noise and its type's motion).
 * :class:`Oracle`: the raw tracks projected with the true camera (``expose_camera``).
 
 ``python -m ost_env.policies --windows 100`` prints each policy's mean reward (see the README).
@@ -102,6 +102,12 @@ def sensor_tracks(gps: np.ndarray, valid: np.ndarray, length: int) -> tuple[np.n
     return out, has
 
 
+def _rotation(yaw: np.ndarray) -> np.ndarray:
+    """(L,) -> (L, 2, 2) rotations by ``yaw`` (a frame at ``yaw`` -> the reference frame)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
 def _to_action(unit: np.ndarray, reach: float) -> np.ndarray:
     """Normalised pixels (u/W, v/H) (..., 2) -> the action's centred units, clipped."""
     a = (2.0 * np.nan_to_num(unit, nan=0.5) - 1.0) / reach
@@ -136,71 +142,50 @@ class FittedCamera:
         return to_keyframes(action, cfg)
 
 
-def rts_smooth(
-    gps: np.ndarray, valid: np.ndarray, sigma: float, accel: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Constant-velocity Kalman filter + Rauch-Tung-Striebel smoother of each slot's fixes.
-
-    ``gps`` (To, S, 2) units, ``valid`` (To, S); ``sigma`` the fixes' noise and ``accel`` the
-    acceleration noise, units and units per frame^2. Returns smoothed positions (To, S, 2)
-    (the input where a slot has no fix) and the final velocities (S, 2) units per frame.
-    """
-    To, S = valid.shape
-    F = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
-    G = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]])
-    Q = accel**2 * G @ G.T
-    Hm = np.eye(2, 4)
-    R = sigma**2 * np.eye(2)
-    out, vel = gps.astype(np.float64).copy(), np.zeros((S, 2))
-    for s in np.flatnonzero(valid.any(axis=0)):
-        first = int(np.argmax(valid[:, s]))
-        x = np.r_[gps[first, s], 0.0, 0.0]
-        P = np.diag([sigma**2, sigma**2, 1.0, 1.0])
-        xs, Ps, xp, Pp = [], [], [], []
-        for t in range(To):
-            if t > 0:
-                x, P = F @ x, F @ P @ F.T + Q
-            xp.append(x)
-            Pp.append(P)
-            if valid[t, s]:
-                K = P @ Hm.T @ np.linalg.inv(Hm @ P @ Hm.T + R)
-                x = x + K @ (gps[t, s] - Hm @ x)
-                P = (np.eye(4) - K @ Hm) @ P
-            xs.append(x)
-            Ps.append(P)
-        for t in range(To - 2, -1, -1):
-            C = Ps[t] @ F.T @ np.linalg.inv(Pp[t + 1])
-            xs[t] = xs[t] + C @ (xs[t + 1] - xp[t + 1])
-            Ps[t] = Ps[t] + C @ (Ps[t + 1] - Pp[t + 1]) @ C.T
-        track = np.array(xs)
-        out[:, s] = track[:, :2]
-        vel[s] = track[-1, 2:]
-    return out, vel
-
-
 class KalmanFitted(FittedCamera):
-    """:class:`FittedCamera` on Kalman-smoothed tracks: every slot's fixes (in sight and out
-    of sight) smoothed by :func:`rts_smooth` before the fit and the projection; the future
-    continues at the velocity fitted to the smoothed track's last frames."""
+    """:class:`FittedCamera` on Kalman-smoothed tracks (:mod:`ost_env.smooth`): every slot's
+    fresh fixes (in sight and out of sight) smoothed by an RTS pass with its device's noise
+    (from the env's noise config) and its type's motion prior, before the DLT fit and the
+    projection; the future continues at the smoothed final velocity."""
 
-    SIGMA_M = 3.0  # m, the fixes' noise assumed (phones ~4 m, vehicle GNSS 1-2 m)
-    ACCEL_M = 0.05  # m per frame^2 (0.5 m/s per second at 10 Hz)
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        from ost_env.smooth import devices
 
-    def _smooth(self, gps: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        scale = self.cfg.gps_scale
-        return rts_smooth(gps, valid, self.SIGMA_M / scale, self.ACCEL_M / scale)
+        self.devices = devices(self.cfg)
+
+    def _smooth(self, obs: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
+        """Slots ``key`` (in, out): smoothed (S, L, 2) and which have a fix. In the ``ego``
+        sensor frame (each frame's own) the fixes are first moved into the window's first
+        frame with the ego's odometry, where things move as they do on the ground, and the
+        track is moved back, the ego's future poses continuing its last velocity and turn."""
+        from ost_env.smooth import smooth
+
+        cfg = self.cfg
+        em = obs["ego_motion"].astype(np.float64)  # (To, 3): x, y units, yaw rad
+        gps, valid = obs[f"{key}_gps"].astype(np.float64), obs[f"{key}_gps_valid"] > 0
+        ego = cfg.sensor_frame == "ego" or (cfg.sensor_frame == "auto" and em.any())
+        if ego:
+            gps = np.einsum("tij,tsj->tsi", _rotation(em[:, 2]), gps) + em[:, None, :2]
+        args = (self.devices, cfg.gps_scale, cfg.length)
+        tracks, has = smooth(gps, valid, obs[f"{key}_type"], np.zeros(2), *args)
+        if ego:
+            k = min(len(em), CV_FRAMES)
+            step = (em[-1] - em[-k]) / max(k - 1, 1)  # per frame, in the window frame
+            ahead = np.arange(1, cfg.length - len(em) + 1)[:, None]
+            pose = np.concatenate([em, em[-1] + step * ahead])  # (L, 3)
+            back = np.swapaxes(_rotation(pose[:, 2]), 1, 2)
+            tracks = np.einsum("tij,stj->sti", back, tracks - pose[None, :, :2])
+        return tracks, has
 
     def homography(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
-        smooth, _ = self._smooth(obs["in_gps"], obs["in_gps_valid"] > 0)
-        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0)
+        tracks, _ = self._smooth(obs, "in")
+        smooth = np.swapaxes(tracks[:, : self.cfg.t_obs], 0, 1)  # (To, A, 2)
+        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0).any(axis=0)
         return fit_homography(smooth[pair], obs["in_center"][pair])
 
     def tracks(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        valid = obs["out_gps_valid"] > 0
-        smooth, _ = self._smooth(obs["out_gps"], valid)
-        has = valid.any(axis=0)
-        # the smoothed track at every observed frame, continued as sensor_tracks does
-        return sensor_tracks(smooth, np.repeat(has[None], len(valid), axis=0), self.cfg.length)
+        return self._smooth(obs, "out")
 
 
 class Oracle:

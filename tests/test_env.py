@@ -327,20 +327,6 @@ def test_reference_policies_in_order(dataset):
     assert means["random"] < means["kalman"] < means["oracle"], json.dumps(means)
 
 
-def test_rts_smoother_on_a_straight_line():
-    from ost_env.policies import rts_smooth
-
-    t = np.arange(30.0)
-    line = np.stack([0.1 + 0.02 * t, -0.3 + 0.01 * t], -1)[:, None]  # (30, 1, 2) units
-    valid = np.ones((30, 1), dtype=bool)
-    valid[10:14] = False  # a gap is bridged
-    smooth, vel = rts_smooth(line, valid, sigma=0.05, accel=1e-4)
-    assert np.allclose(smooth, line, atol=1e-6) and np.allclose(vel, [[0.02, 0.01]], atol=1e-6)
-    noisy = line + np.random.default_rng(0).normal(0, 0.05, line.shape)
-    smooth, _ = rts_smooth(noisy, np.ones((30, 1), bool), sigma=0.05, accel=1e-4)
-    assert np.abs(smooth - line).mean() < 0.5 * np.abs(noisy - line).mean()
-
-
 # -- vector envs and SB3 ---------------------------------------------------------------------
 def _make(env_id: str, config: dict):
     return lambda: gym.make(f"ost_env:{env_id}", config=config)  # spawned: imports ost_env
