@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
+from ost_env.observe import Slots
+from ost_env.spaces import type_codes
 from simgen.backends.sumo import SimulationRunning
 from simgen.build import build_scene
 from simgen.chunk import chunk_junction, clip_pose, make_backend, static_views
@@ -33,7 +35,9 @@ from simgen.errors import SimgenError
 from simgen.generate import make_map
 from simgen.maps import open_map
 from simgen.noise.spec import parse_noise_spec
-from simgen.window_cut import Window, scene_windows
+from simgen.scene import Scene
+from simgen.window_cut import Window, cut_window, slot_columns
+from simgen.windows import WindowConfig, choose, classify_scene
 
 MAX_EMPTY_CLIPS = 12  # clips in a row without a usable window before giving up
 ONE_PER_PROCESS = (
@@ -42,6 +46,16 @@ ONE_PER_PROCESS = (
     "replay a dataset instead (config={'dataset': PATH}), or run live envs in separate "
     "processes (gymnasium.vector.AsyncVectorEnv)"
 )
+
+# the per-agent fields a window carries besides present, and their fill where it is absent
+FILL = {
+    "visible": False,
+    "gps_valid": False,
+    "pos": np.nan,
+    "gps": np.nan,
+    "center2d": np.nan,
+    "box2d": np.nan,
+}
 
 _owner: weakref.ref | None = None  # the LiveSource that holds this process's simulation
 
@@ -150,7 +164,7 @@ class LiveSource:
             "t_obs/t_pred, or use the masked protocol"
         )
 
-    def _clip(self, rng: np.random.Generator) -> list[Window]:
+    def _clip(self, rng: np.random.Generator) -> LiveEpisode:
         T, gen = self.cfg.episode_frames, self.sim_gen
         batch = self.backend.record(T)
         self.clips += 1
@@ -170,7 +184,7 @@ class LiveSource:
             self.noise_desc,
         )
         self.scenes += 1
-        return scene_windows(scene, self.cfg.protocol, self.wcfg, seed=int(rng.integers(2**31)))
+        return LiveEpisode(scene, self.cfg.protocol, self.wcfg, int(rng.integers(2**31)))
 
     def close(self) -> None:
         """Stop the simulation and free this process's live slot."""
@@ -182,3 +196,59 @@ class LiveSource:
             self.close()
         except Exception:  # interpreter shutdown: libsumo may be gone already
             pass
+
+
+class LiveEpisode(Sequence):
+    """A clip's usable windows in start order (as ``simgen.window_cut.scene_windows`` gives
+    them), stacked for the encoder straight from the scene's arrays (:meth:`slots`); a
+    :class:`Window` is cut only when asked for (``env.window``, rendering)."""
+
+    def __init__(self, scene: Scene, protocol: str, wcfg: WindowConfig, seed: int):
+        self.scene, self.protocol, self.wcfg, self.seed = scene, protocol, wcfg, seed
+        classes = classify_scene(scene, wcfg)
+        self.entries = [
+            (
+                int(classes.starts[w]),
+                choose(classes, w, scene.agent_id, protocol, wcfg, seed, scene.scene_id),
+            )
+            for w in np.flatnonzero(classes.usable(protocol, wcfg))
+        ]
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def __getitem__(self, j: int) -> Window:  # type: ignore[override]
+        t0, choice = self.entries[j]
+        return cut_window(self.scene, t0, choice, self.protocol, self.wcfg)
+
+    def slots(self) -> Slots:
+        """The windows' arrays, as :func:`ost_env.observe.stack_windows` of the cut ones."""
+        sc, cfg = self.scene, self.wcfg
+        S, L = cfg.max_in_sight + cfg.max_out_of_sight, cfg.length
+        cols, used = np.zeros((len(self), S), dtype=np.int64), np.zeros((len(self), S), bool)
+        for w, (_, choice) in enumerate(self.entries):
+            c, slot = slot_columns(choice, cfg)
+            cols[w, slot], used[w, slot] = c, True
+        t0 = np.array([e[0] for e in self.entries], dtype=np.int64)
+        t, c = (t0[:, None] + np.arange(L))[:, :, None], cols[:, None]
+        present = sc.present[t, c] & used[:, None]
+        front = sc.in_front[t, c] & present
+        grids = {"present": present, "visual_valid": front}
+        for name, fill in FILL.items():
+            g = getattr(sc, name)[t, c]
+            g[~present] = fill  # as cut_window: nothing where the agent is absent
+            if name in ("center2d", "box2d"):
+                g[~front] = np.nan
+            grids[name] = g
+        codes = type_codes(sc.agent_type.astype(str))
+        return Slots(
+            **grids,
+            mask=used,
+            type_code=np.where(used, codes[cols], 0).astype(np.int8),
+            P=sc.P[t[..., 0]],
+            ego_pose=sc.ego_pose[t[..., 0]],
+            scene_id=np.full(len(t0), int(sc.scene_id)),
+            t0=t0,
+            image_size=(int(sc.image_size[0]), int(sc.image_size[1])),
+            fps=float(sc.fps),
+        )

@@ -1,5 +1,6 @@
-"""ost_env options beyond tests/test_env.py: several masked targets per window, and the
-``human`` render mode with and without a display."""
+"""ost_env beyond tests/test_env.py: several masked targets per window, the ``human``
+render mode with and without a display, and the episodes' batched observations (replay and
+live) against windows cut and encoded one by one."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import gymnasium as gym
 import gymnasium.utils.env_checker
 import numpy as np
 import pytest
-from test_env import dataset, replay  # noqa: F401  (the module's small generated dataset)
+from test_env import cache, dataset, live, replay  # noqa: F401  (small dataset, map cache)
 
 import ost_env  # noqa: F401
 from ost_env.config import ConfigError
@@ -103,3 +104,35 @@ def test_replay_episodes_observe_what_the_scenes_windows_give(dataset, extra):  
         if term:
             obs, info = env.reset()
     assert checked == 25
+
+
+def test_live_episodes_stack_what_the_cut_windows_hold(cache):  # noqa: F811
+    """A live clip's windows are simgen's scene_windows of its scene (same starts, same
+    agents) and the encoder's arrays, gathered from the scene at once, are exactly those of
+    the cut windows stacked one by one."""
+    import dataclasses
+
+    from ost_env.observe import stack_windows
+    from simgen.window_cut import scene_windows
+
+    env = gym.make("OST-Urban-v0", config=live(cache)).unwrapped
+    try:
+        env.reset(seed=2)
+        ep = env._episode
+        want = scene_windows(ep.scene, ep.protocol, ep.wcfg, seed=ep.seed)
+        assert len(ep) == len(want) > 0
+        for got, w in zip((ep[j] for j in range(len(ep))), want, strict=True):
+            assert (got.t0, list(got.out_of_sight.agent_id)) == (
+                w.t0,
+                list(w.out_of_sight.agent_id),
+            )
+        a, b = ep.slots(), stack_windows(want)
+        for f in dataclasses.fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            assert gym.utils.env_checker.data_equivalence(x, y, exact=True) or (
+                isinstance(x, np.ndarray)
+                and np.array_equal(x, y, equal_nan=True)
+                and x.dtype == y.dtype
+            ), f.name
+    finally:
+        env.close()
