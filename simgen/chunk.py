@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from simgen.backends.base import FrameBatch
 from simgen.backends.sumo import SumoBackend
 from simgen.backends.sumo_map import read_net
 from simgen.build import build_scene
-from simgen.config import GeneratorConfig
+from simgen.config import CameraConfig, GeneratorConfig
 from simgen.errors import SimgenError
 from simgen.maps import MapInfo
 from simgen.scene import Scene
@@ -105,6 +106,19 @@ def make_backend(
     )
 
 
+def drawn_mount(c: CameraConfig, rng: np.random.Generator) -> cam.Mount:
+    """The clip's mount: ``c.mount``, or with ``c.jitter_*`` set, each of height, pitch, roll
+    and yaw drawn uniformly within its half-range about it (nothing is drawn otherwise)."""
+    jit = np.array([c.jitter_height, c.jitter_pitch, c.jitter_roll, c.jitter_yaw])
+    if not jit.any():
+        return c.mount
+    d = rng.uniform(-1.0, 1.0, 4) * jit
+    m = c.mount
+    return replace(
+        m, height=m.height + d[0], pitch=m.pitch + d[1], roll=m.roll + d[2], yaw=m.yaw + d[3]
+    )
+
+
 def clip_pose(
     batch: FrameBatch, cfg: GeneratorConfig, views: list[np.ndarray], rng: np.random.Generator
 ) -> np.ndarray | None:
@@ -115,7 +129,7 @@ def clip_pose(
         e = batch.ego
         if not np.isfinite(e).all():
             return None
-        return cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], cfg.camera.mount)
+        return cam.mounted_pose(e[:, :2], e[:, 3], e[:, 2], drawn_mount(cfg.camera, rng))
     return np.repeat(views[int(rng.integers(len(views)))][None], batch.n_frames, axis=0)
 
 

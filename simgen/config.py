@@ -25,7 +25,13 @@ CAMERA_MODES = ("ego", "static")
 EGO_KINDS = ("vehicle", "robot")
 # Fields added after simgen 0.3 that a manifest records only when set away from their
 # defaults, so that datasets of the earlier presets keep the same manifest config.
-_NEW_FIELDS = {"camera": {"rig": "", "panorama": ""}, "traffic": {"ego_kind": "vehicle"}}
+_NEW_FIELDS = {
+    "camera": {
+        "rig": "", "panorama": "", "jitter_height": 0.0, "jitter_pitch": 0.0,
+        "jitter_roll": 0.0, "jitter_yaw": 0.0,
+    },
+    "traffic": {"ego_kind": "vehicle"},
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -93,6 +99,12 @@ class CameraConfig:
     radius: float = 70.0  # m; agents this close to the camera at some frame join the scene
     rig: str = ""  # a camera rig (simgen.rig.RIG_PRESETS): camera 0 is the scene's camera
     panorama: str = ""  # a cylindrical panorama (simgen.panorama.PANORAMA_PRESETS) on the mount
+    # Camera randomisation (ego mode): each clip's mount is drawn uniformly within these
+    # half-ranges about ``mount`` (m, rad), so no model can learn one fixed camera mapping.
+    jitter_height: float = 0.0
+    jitter_pitch: float = 0.0
+    jitter_roll: float = 0.0
+    jitter_yaw: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -193,6 +205,12 @@ class GeneratorConfig:
         need(
             0 < c.near < c.far,
             f"camera near/far must satisfy 0 < near < far, got {c.near}, {c.far}",
+        )
+        jit = (c.jitter_height, c.jitter_pitch, c.jitter_roll, c.jitter_yaw)
+        need(
+            min(jit) >= 0 and c.jitter_height < c.mount.height and max(jit[1:]) < 0.5,
+            "camera jitter_* must be >= 0, jitter_height below the mount height and the "
+            f"angles below 0.5 rad, got {jit}",
         )
         need(
             0 <= c.max_occlusion <= 1,
