@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from model import checkpoint  # noqa: E402
@@ -34,22 +35,62 @@ from model.data import Collate, open_data  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
 from model.train import main as train_main  # noqa: E402
 
-QUICK = {"train_scenes": 80, "test_scenes": 30, "epochs": 3, "t_obs": 30, "t_pred": 30}
+QUICK = {"train_scenes": 80, "test_scenes": 30, "epochs": 30, "t_obs": 30, "t_pred": 30}
 FULL = {"train_scenes": 400, "test_scenes": 100, "epochs": 15, "t_obs": 100, "t_pred": 100}
 COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "world_m", "train_windows_per_s")
+# --cameras random: each clip's camera mount drawn about the default (1.6 m up, 0.05 rad
+# down): height +-0.4 m, pitch +-0.08 rad, roll +-0.03 rad, yaw +-0.1 rad, so a model meets
+# cameras at test time that it never trained on and no model can memorise one mapping.
+RANDOM_CAMERAS = (
+    "camera.jitter_height=0.4", "camera.jitter_pitch=0.08",
+    "camera.jitter_roll=0.03", "camera.jitter_yaw=0.1",
+)  # fmt: skip
 
 
 def generate(
-    out: Path, n: int, seed: int, workers: int, frames: int, window: tuple[int, int]
+    out: Path,
+    n: int,
+    seed: int,
+    workers: int,
+    frames: int,
+    window: tuple[int, int],
+    sets: tuple[str, ...] = (),
 ) -> None:
     if (out / "manifest.json").is_file():
         return
     cmd = [sys.executable, "-m", "simgen.generate", "--n", str(n), "--seed", str(seed),
            "--out", str(out), "--workers", str(workers), "--frames", str(frames),
            "--min-usable", "masked", "--t-obs", str(window[0]), "--t-pred", str(window[1]),
-           "--quiet"]  # fmt: skip
+           "--quiet", *[a for kv in sets for a in ("--set", kv)]]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     subprocess.run(cmd, cwd=ROOT, env=env, check=True)
+
+
+def goals(sums: dict[str, float]) -> list[str]:
+    """The issue's goals on mean SUM, one line each, where the models were run."""
+    out = []
+    ost = sums.get("ost")
+    if ost is None:
+        return out
+    if "kalman-transformer" in sums:
+        gain = 1 - ost / sums["kalman-transformer"]
+        out.append(f"OST SUM vs Kalman + Transformer: {100 * gain:+.0f} % lower (goal >= 25 %)")
+    vanilla = [m for m in ("rnn", "lstm", "gru", "transformer") if m in sums]
+    if vanilla:
+        worse = [m for m in vanilla if sums[m] <= ost]
+        out.append(
+            f"OST below every vanilla baseline: {'yes' if not worse else 'no: ' + ', '.join(worse)}"
+        )
+    abl = [m for m in ("ost-no-sde", "ost-no-mpe", "ost-no-vpp", "ost-no-opd") if m in sums]
+    if abl:
+        free = [m for m in abl if sums[m] <= ost]
+        out.append(
+            f"each ablation costs accuracy: {'yes' if not free else 'no: ' + ', '.join(free)}"
+        )
+    if "ost-oracle" in sums:
+        ok = sums["ost-oracle"] <= ost
+        out.append(f"the oracle camera bounds OST from below: {'yes' if ok else 'no'}")
+    return out
 
 
 def fmt(v: float) -> str:
@@ -68,6 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--t-obs", type=int, default=None, help="observed frames")
     p.add_argument("--t-pred", type=int, default=None, help="predicted frames")
     p.add_argument("--batch-size", type=int, default=32, help="windows per step")
+    p.add_argument(
+        "--cameras", choices=("random", "fixed"), default="random",
+        help="random: a camera mount drawn per clip (RANDOM_CAMERAS); fixed: one mount",
+    )  # fmt: skip
+    p.add_argument("--seeds", type=int, default=1, help="training seeds per model (mean, spread)")
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
@@ -78,38 +124,52 @@ def main(argv: list[str] | None = None) -> int:
     base = QUICK if args.quick else FULL
     cfg = {k: getattr(args, k) if getattr(args, k) is not None else v for k, v in base.items()}
     frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
-    train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}"
-    test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}"
+    cams = "" if args.cameras == "fixed" else "-cam"
+    sets = RANDOM_CAMERAS if args.cameras == "random" else ()
+    train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
+    test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}"
     t = time.perf_counter()
     window = (cfg["t_obs"], cfg["t_pred"])
-    generate(train_ds, cfg["train_scenes"], args.train_seed, args.workers, frames, window)
-    generate(test_ds, cfg["test_scenes"], args.test_seed, args.workers, frames, window)
+    generate(train_ds, cfg["train_scenes"], args.train_seed, args.workers, frames, window, sets)
+    generate(test_ds, cfg["test_scenes"], args.test_seed, args.workers, frames, window, sets)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     rows = []
     for name in args.models:
-        run = args.work / "runs" / f"{name}-{cfg['t_obs']}-{cfg['epochs']}"
-        t = time.perf_counter()
-        code = train_main([
-            "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
-            "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
-            "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),
-            "--stride", "10", "--quiet", "--device", "cpu",
-        ])  # fmt: skip
-        if code:
-            return code
-        train_s = time.perf_counter() - t
-        blob = checkpoint.read(run / "best.pt")
-        model = checkpoint.load_model(blob)
-        data_cfg = checkpoint.data_config(blob, spec=f"sim:{test_ds}")
-        test = open_data(data_cfg, "all")
-        scores = evaluate(
-            model, torch.utils.data.DataLoader(test, 64, collate_fn=Collate(data_cfg.t_obs))
-        )
-        hist = blob.get("history") or [{}]
-        wps = [h.get("train_windows_per_s", float("nan")) for h in hist]
-        scores["train_windows_per_s"] = max(wps) if wps else float("nan")
-        rows.append({"model": name, "train_s": train_s, **scores})
-        print(f"{name}: SUM {fmt(scores['SUM'])} in {train_s:.0f} s", file=sys.stderr)
+        runs = []
+        for seed in range(args.seeds):
+            run = args.work / "runs" / f"{name}-{cfg['t_obs']}-{cfg['epochs']}{cams}-seed{seed}"
+            t = time.perf_counter()
+            code = train_main([
+                "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
+                "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
+                "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),
+                "--stride", "10", "--quiet", "--device", "cpu", "--seed", str(seed),
+            ])  # fmt: skip
+            if code:
+                return code
+            train_s = time.perf_counter() - t
+            blob = checkpoint.read(run / "best.pt")
+            model = checkpoint.load_model(blob)
+            data_cfg = checkpoint.data_config(blob, spec=f"sim:{test_ds}")
+            test = open_data(data_cfg, "all")
+            scores = evaluate(
+                model, torch.utils.data.DataLoader(test, 64, collate_fn=Collate(data_cfg.t_obs))
+            )
+            hist = blob.get("history") or [{}]
+            wps = [h.get("train_windows_per_s", float("nan")) for h in hist]
+            scores["train_windows_per_s"] = max(wps) if wps else float("nan")
+            scores["train_s"] = train_s
+            runs.append(scores)
+            print(
+                f"{name} seed {seed}: SUM {fmt(scores['SUM'])} in {train_s:.0f} s", file=sys.stderr
+            )
+        row = {"model": name, "seeds": args.seeds}
+        for k in runs[0]:
+            vals = [r[k] for r in runs]
+            row[k] = float(np.mean(vals)) if isinstance(vals[0], (int, float)) else vals[0]
+        row["SUM_min"] = min(r["SUM"] for r in runs)
+        row["SUM_max"] = max(r["SUM"] for r in runs)
+        rows.append(row)
     n_train = len(
         open_data(data_cfg.__class__(**{**data_cfg.__dict__, "spec": f"sim:{train_ds}"}), "train")
     )
@@ -118,14 +178,15 @@ def main(argv: list[str] | None = None) -> int:
         f"({rows[0]['windows']} windows, {rows[0]['agents']} targets); {cfg['t_obs']} + "
         f"{cfg['t_pred']} frames, {cfg['epochs']} epochs; MSE in px^2, ADE/FDE px, world m"
     )
-    print("| model | " + " | ".join(COLUMNS) + " |")
-    print("|---" * (len(COLUMNS) + 1) + "|")
+    spread = args.seeds > 1
+    head = ["SUM (min-max)"] if spread else []
+    print("| model | " + " | ".join([*COLUMNS, *head]) + " |")
+    print("|---" * (len(COLUMNS) + len(head) + 1) + "|")
     for r in rows:
-        print(f"| {r['model']} | " + " | ".join(fmt(r[c]) for c in COLUMNS) + " |")
-    by = {r["model"]: r for r in rows}
-    if "ost" in by and "kalman-transformer" in by:
-        gain = 1 - by["ost"]["SUM"] / by["kalman-transformer"]["SUM"]
-        print(f"OST SUM vs Kalman + Transformer: {100 * gain:+.0f} % lower (goal >= 25 %)")
+        extra = [f"{r['SUM_min']:.0f}-{r['SUM_max']:.0f}"] if spread else []
+        print(f"| {r['model']} | " + " | ".join([*(fmt(r[c]) for c in COLUMNS), *extra]) + " |")
+    for line in goals({r["model"]: r["SUM"] for r in rows}):
+        print(line)
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "bench_model.json").write_text(

@@ -97,7 +97,7 @@ class ConstantVelocity(nn.Module):
         s = _kalman(s, ok, self.cfg)
         B, O, To, _ = s.shape
         H = dlt_homography(*_pairs(b), self.cfg.dlt_window)
-        v = project(H.unsqueeze(1).expand(B, O, To, 3, 3), s)
+        v = project(H.unsqueeze(1).expand(B, O, To, 3, 3), s, reach=self.cfg.vpp_reach)
         k = min(self.last, To - 1)
         vel = (v[:, :, -1] - v[:, :, -1 - k]) / max(k, 1) if k else torch.zeros_like(v[:, :, -1])
         steps = torch.arange(1, self.cfg.t_pred + 1, device=v.device, dtype=v.dtype)

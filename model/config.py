@@ -29,9 +29,12 @@ class ModelConfig:
     mpe: bool = True  # Mapping Parameters Estimator (False: one learned matrix for all)
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
+    opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, or cv
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
-    dlt_window: int = 10  # frames either side pooled by the pairs' least-squares homography
+    vpp_reach: float = 0.5  # OST: units from the image centre where the projection is exact
+    vpp_margin: float = 0.1  # OST: how far beyond that points may be squashed (both learned)
+    dlt_window: int = 0  # frames either side pooled by the pairs' homography; 0: all of them
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit
 
@@ -75,3 +78,27 @@ def model_config(name: str, **overrides: Any) -> ModelConfig:
     if name not in MODELS:
         raise DataError(f"unknown model {name!r}; use one of: {', '.join(MODELS)}")
     return ModelConfig(name=name, **{**MODELS[name], **overrides})
+
+
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``["vpp_reach=1.0", "sde=false"]`` -> typed overrides of :class:`ModelConfig` fields,
+    converted to each field's type; unknown fields and bad values raise :class:`DataError`."""
+    types = {f.name: type(f.default) for f in dataclasses.fields(ModelConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or name not in types:
+            raise DataError(
+                f"--set {item!r} is not FIELD=VALUE with FIELD one of: {', '.join(sorted(types))}"
+            )
+        kind = types[name]
+        try:
+            if kind is bool:
+                if raw.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[name] = raw.lower() in ("true", "1")
+            else:
+                out[name] = kind(raw)
+        except ValueError:
+            raise DataError(f"--set {item!r}: {raw!r} is not a {kind.__name__}") from None
+    return out

@@ -49,24 +49,81 @@ def _fill(a: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(ok[..., None], a, 0.0).astype(np.float32), ok
 
 
-def homography_unit(P: np.ndarray, norm: Any, z0: float = 0.0) -> np.ndarray:
-    """(L, 3, 3) the ground-plane map unit world (x, y, 1) -> unit image (u, v, 1) up to
-    scale, from ``P`` (L, 3, 4) pixels and a window's normalisation; ground height ``z0``
-    metres. Each matrix is scaled to unit Frobenius norm."""
+FRAMES = ("auto", "ego", "world")
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """Where a window's positions are expressed: ``s = R[t] @ (p - o[t]) / scale`` for world
+    points ``p`` (metres) at frame ``t`` (units). ``ego``: each frame's ego frame (x forward
+    along the camera's yaw, y to its left), as JRDB's robot-frame centres, so a camera on the
+    ego maps positions to pixels the same way at every frame; ``world``: the world axes about
+    the window's normalisation origin (a fixed camera's frame, as Vi-Fi's local metres)."""
+
+    R: np.ndarray  # (L, 2, 2)
+    o: np.ndarray  # (L, 2) metres
+    scale: float  # metres per unit
+    mode: str
+
+    @classmethod
+    def of(cls, w: Window, mode: str = "auto") -> SensorFrame:
+        """``auto``: ``ego`` for a camera that moves over the window, else ``world``. The ego
+        pose is the recorded camera pose (exact)."""
+        pose = w.ego_pose[:, [0, 1, 3]].astype(np.float64)
+        if mode == "auto":
+            mode = "ego" if np.ptp(pose[:, :2], axis=0).max() > 1e-9 else "world"
+        L = len(pose)
+        if mode == "world":
+            yaw = np.zeros(L)
+            o = np.repeat(np.asarray(w.norm.origin, dtype=np.float64)[None], L, axis=0)
+        else:
+            yaw, o = pose[:, 2], pose[:, :2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)
+        return cls(R, o, float(w.norm.scale), mode)
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        """World points (L, S, 2) metres -> (L, S, 2) units."""
+        return np.einsum("tij,tsj->tsi", self.R, p - self.o[:, None]) / self.scale
+
+    def to_world(self) -> np.ndarray:
+        """(L, 3, 3) maps of frame points (x, y, 1) units to world (x, y, 1) metres."""
+        D = np.zeros((len(self.R), 3, 3))
+        D[:, :2, :2] = self.scale * np.transpose(self.R, (0, 2, 1))
+        D[:, :2, 2] = self.o
+        D[:, 2, 2] = 1.0
+        return D
+
+
+def homography_unit(
+    P: np.ndarray, norm: Any, z0: float = 0.0, frame: SensorFrame | None = None
+) -> np.ndarray:
+    """(L, 3, 3) the ground-plane map unit frame points (x, y, 1) -> unit image (u, v, 1) up
+    to scale, from ``P`` (L, 3, 4) pixels, a window's normalisation and its sensor ``frame``
+    (default: the world axes about ``norm.origin``); ground height ``z0`` metres. Each matrix
+    is scaled to unit Frobenius norm."""
     W, Hh = norm.image_size
     s, (ox, oy) = norm.scale, norm.origin
     G = P[:, :, [0, 1, 3]].astype(np.float64).copy()
     G[:, :, 2] += z0 * P[:, :, 2]
-    D = np.array([[s, 0.0, ox], [0.0, s, oy], [0.0, 0.0, 1.0]])
+    if frame is None:
+        D = np.array([[s, 0.0, ox], [0.0, s, oy], [0.0, 0.0, 1.0]])
+    else:
+        D = frame.to_world()
     S = np.diag([1.0 / W, 1.0 / Hh, 1.0])
     H = S @ G @ D
     return H / np.linalg.norm(H, axis=(1, 2), keepdims=True)
 
 
-def window_item(w: Window) -> dict[str, np.ndarray]:
-    """One simgen :class:`Window` as an item (see the module table)."""
+def window_item(w: Window, frame: str = "auto") -> dict[str, np.ndarray]:
+    """One simgen :class:`Window` as an item (see the module table), positions in the
+    :class:`SensorFrame` ``frame``."""
     u = w.normalised()
     ins, outs = w.in_sight, w.out_of_sight
+    sf = SensorFrame.of(w, frame)
+    if sf.mode == "ego":
+        u["in_gps"], u["out_gps"] = sf.apply(ins.gps), sf.apply(outs.gps)
+        u["out_pos"] = sf.apply(outs.pos[..., :2])
     item: dict[str, np.ndarray] = {}
     # (L, A, ...) -> (A, L, ...)
     item["in_gps"], item["in_gps_ok"] = _fill(u["in_gps"], ins.gps_valid & ins.present)
@@ -79,9 +136,9 @@ def window_item(w: Window) -> dict[str, np.ndarray]:
     item["in_agent"], item["out_agent"] = ins.mask.copy(), outs.mask.copy()
     z = np.concatenate([ins.pos[..., 2][ins.present], outs.pos[..., 2][outs.present]])
     z0 = float(np.median(z)) if len(z) else 0.0
-    item["H"] = homography_unit(w.P, w.norm, z0).astype(np.float32)
+    item["H"] = homography_unit(w.P, w.norm, z0, sf).astype(np.float32)
     item["px"] = np.array(w.norm.image_size, dtype=np.float32)
-    item["origin"] = np.array(w.norm.origin, dtype=np.float64)
+    item["origin"] = np.array(w.norm.origin if sf.mode == "world" else (0.0, 0.0))
     item["m_scale"] = np.array(w.norm.scale, dtype=np.float32)
     item["key"] = np.array([w.scene_id, w.t0], dtype=np.int64)
     # Keep the real agents' slots only (collate pads to the batch's largest again).
@@ -95,8 +152,8 @@ def window_item(w: Window) -> dict[str, np.ndarray]:
 class SimWindows(torch.utils.data.Dataset):
     """A simgen window index (or one split of it) as a torch dataset of items."""
 
-    def __init__(self, index: WindowIndex, cache: bool = True):
-        self.index = index
+    def __init__(self, index: WindowIndex, cache: bool = True, frame: str = "auto"):
+        self.index, self.frame = index, frame
         self.t_obs, self.t_pred = index.config.t_obs, index.config.t_pred
         self._cache: dict[int, dict[str, np.ndarray]] | None = {} if cache else None
 
@@ -105,9 +162,9 @@ class SimWindows(torch.utils.data.Dataset):
 
     def __getitem__(self, k: int) -> dict[str, np.ndarray]:
         if self._cache is None:
-            return window_item(self.index[k])
+            return window_item(self.index[k], self.frame)
         if k not in self._cache:  # items are small once trimmed to their agents
-            self._cache[k] = window_item(self.index[k])
+            self._cache[k] = window_item(self.index[k], self.frame)
         return self._cache[k]
 
 
@@ -202,6 +259,7 @@ class DataConfig:
     index_seed: int = 0  # sim: the masked draws
     split_seed: int = 0
     index_dir: str | None = None  # sim: where the window index is stored (default DATASET/windows)
+    frame: str = "auto"  # sim positions: ego (robot frame, as JRDB), world, or auto (ego if moving)
 
 
 def parse_spec(spec: str) -> tuple[str, Path]:
@@ -219,6 +277,8 @@ def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r}; use one of: {', '.join(SPLITS)}")
     kind, path = parse_spec(cfg.spec)
+    if cfg.frame not in FRAMES:
+        raise DataError(f"unknown sensor frame {cfg.frame!r}; use one of: {', '.join(FRAMES)}")
     if kind == "sim":
         if not (path / "manifest.json").is_file():
             raise DataError(f"no simgen dataset at {path} (no manifest.json)")
@@ -243,7 +303,7 @@ def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
                 f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
                 "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
             )
-        return SimWindows(index if split == "all" else index.split(split))
+        return SimWindows(index if split == "all" else index.split(split), frame=cfg.frame)
     from model.real import RealWindows
 
     return RealWindows(path, kind, split, cfg.t_obs, cfg.t_pred, seed=cfg.split_seed)

@@ -119,28 +119,37 @@ class PairEncoder(nn.Module):
 
 
 def project(
-    H: torch.Tensor, s: torch.Tensor, eps: float = 1e-3, bound: float = 4.0
+    H: torch.Tensor,
+    s: torch.Tensor,
+    eps: float = 1e-3,
+    reach: float | torch.Tensor = 2.0,
+    centre: float | torch.Tensor = 0.5,
+    margin: float | torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The Vision-Positioning Projection: ground points ``s`` (..., T, 2) through
     homographies ``H`` (..., T, 3, 3), with the perspective divide; the depth is kept at
-    least ``eps`` in size, and coordinates beyond ``bound / 2`` units are squashed smoothly
-    towards ``±bound`` (exact below; a point near the horizon cannot blow up the loss)."""
+    least ``eps`` in size. Image coordinates (unit: the image is [0, 1]^2) within ``reach``
+    of ``centre`` (scalars or per axis (2,)) are exact; farther ones are squashed smoothly
+    to at most ``reach + margin`` from it (``margin`` defaults to ``reach``), so a point
+    near the horizon or beside the camera cannot blow up the loss."""
     sh = torch.cat([s, torch.ones_like(s[..., :1])], -1)
     q = (H @ sh.unsqueeze(-1)).squeeze(-1)
     w = q[..., 2:]
     w = torch.where(w >= 0, w.clamp(min=eps), w.clamp(max=-eps))
-    p = q[..., :2] / w
-    k = bound / 2
+    p = q[..., :2] / w - centre
+    k = reach
+    m = reach if margin is None else margin
     a = p.abs()
-    soft = k + k * torch.tanh((a - k) / k)
-    return torch.where(a <= k, p, torch.sign(p) * soft)
+    soft = k + m * torch.tanh((a - k) / m)
+    return centre + torch.where(a <= k, p, torch.sign(p) * soft)
 
 
 def dlt_homography(
     gps: torch.Tensor, vis: torch.Tensor, ok: torch.Tensor, half_window: int = 10
 ) -> torch.Tensor:
     """Least-squares ground-plane homographies from in-sight pairs, one per frame, pooling
-    the pairs of frames ``t - half_window .. t + half_window``: the eigenvector of the
+    the pairs of frames ``t - half_window .. t + half_window`` (every frame of the window
+    where ``half_window`` is 0: a camera fixed in the data's frame): the eigenvector of the
     smallest eigenvalue of the DLT system ``sum a a^T`` (9 x 9), signed so that the pairs'
     mean depth is positive, Frobenius norm 1. ``(B, A, T, 2) x 2, (B, A, T) -> (B, T, 3, 3)``;
     not differentiated (a feature)."""
@@ -156,6 +165,7 @@ def dlt_homography(
         T = M.shape[1]
         cs = torch.cat([torch.zeros_like(M[:, :1]), M.cumsum(1)], 1)
         t = torch.arange(T, device=M.device)
+        half_window = half_window if half_window > 0 else T
         lo, hi = (t - half_window).clamp(min=0), (t + half_window + 1).clamp(max=T)
         M = cs[:, hi] - cs[:, lo]
         M = M + 1e-9 * torch.eye(9, dtype=M.dtype, device=M.device)

@@ -82,6 +82,28 @@ class MappingParametersEstimator(nn.Module):
         return normalise_h(h0 + delta)
 
 
+def extrapolate(v: torch.Tensor, length: int, prior: str, last: int = 10) -> torch.Tensor:
+    """``v`` (B, O, T_obs, 2) followed by ``length - T_obs`` frames that hold its last point
+    (``hold``) or continue its mean velocity over the last ``last`` frames (``cv``)."""
+    To = v.shape[2]
+    steps = torch.arange(1, length - To + 1, device=v.device, dtype=v.dtype)[None, None, :, None]
+    k = min(last, To - 1)
+    if prior == "cv" and k > 0:
+        vel = ((v[:, :, -1] - v[:, :, -1 - k]) / k).unsqueeze(2)
+    elif prior in ("cv", "hold"):
+        vel = torch.zeros_like(v[:, :, -1:])
+    else:
+        raise ValueError(f"opd_prior must be hold or cv, got {prior!r}")
+    return torch.cat([v, v[:, :, -1:] + steps * vel], 2)
+
+
+REACH_MIN, MARGIN_MIN = 0.05, 0.02  # units
+
+
+def _softplus_inv(y: float) -> float:
+    return float(torch.tensor(y).expm1().log())
+
+
 class OSTModel(nn.Module):
     """The full model; ``forward(batch) -> Output`` (unit coordinates)."""
 
@@ -95,6 +117,13 @@ class OSTModel(nn.Module):
         if cfg.camera not in ("learned", "oracle"):
             raise ValueError(f"camera must be learned or oracle, got {cfg.camera!r}")
         self.mpe = MappingParametersEstimator(cfg) if cfg.mpe else None
+        # Where projected points may lie (per axis): exact within ``reach`` of ``centre``,
+        # squashed beyond; learned, so the prior fits the protocol (masked targets are in
+        # view, natural ones beside it).
+        self.centre = nn.Parameter(torch.full((2,), 0.5))
+        # softplus above a floor: a margin that reached 0 would stop every gradient beyond it
+        self._reach = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_reach - REACH_MIN)))
+        self._margin = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_margin - MARGIN_MIN)))
         # w/o MPE: one matrix for every window and frame (initially the identity).
         self.fixed_m = nn.Parameter(torch.eye(3)) if not cfg.mpe else None
         self.no_vpp = (
@@ -115,6 +144,14 @@ class OSTModel(nn.Module):
                 self.opd.weight[:To, :].copy_(torch.eye(To))
                 self.opd.weight[To:, To - 1] = 1.0
                 self.opd.bias.zero_()
+
+    def squash(self) -> dict[str, torch.Tensor]:
+        """The VPP's learned image range: ``centre``, ``reach`` and ``margin`` per axis."""
+        return {
+            "centre": self.centre,
+            "reach": REACH_MIN + nn.functional.softplus(self._reach),
+            "margin": MARGIN_MIN + nn.functional.softplus(self._margin),
+        }
 
     def camera(self, b: Batch) -> torch.Tensor:
         """``M`` (B, T_obs, 3, 3) for each window's observed frames."""
@@ -137,13 +174,13 @@ class OSTModel(nn.Module):
             s_hat = s
         M = self.camera(b).unsqueeze(1).expand(B, O, To, 3, 3)  # 2. MPE
         if self.no_vpp is None:  # 3. VPP
-            v = project(M, s_hat)
+            v = project(M, s_hat, **self.squash())
         else:
             v = self.no_vpp(torch.cat([s_hat, M.flatten(-2)], -1))
-        if self.cfg.opd:  # 4. OPD, a residual on "observed frames, then hold the last"
-            hold = torch.cat([v, v[:, :, -1:].expand(B, O, L - To, 2)], 2)
+        if self.cfg.opd:  # 4. OPD, a residual on the observed frames and their extrapolation
             x = torch.cat([v, s_hat, gok.unsqueeze(-1).to(v.dtype)], -1)
-            full = hold + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
+            base = extrapolate(v, L, self.cfg.opd_prior)
+            full = base + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
         else:
             full = self.opd(v.transpose(-1, -2)).transpose(-1, -2)
         return Output(denoised=v, full=full, positions=s_hat)

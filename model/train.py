@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from model import checkpoint
 from model.baselines import build_model
-from model.config import MODELS, model_config
+from model.config import MODELS, model_config, parse_sets
 from model.data import Collate, DataConfig, open_data
 from model.errors import DataError
 from model.evaluation import evaluate
@@ -55,6 +55,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--index-dir", default=None, help="sim: where to keep the window index")
     p.add_argument("--d-model", type=int, default=64, help="feature width")
     p.add_argument("--layers", type=int, default=2, help="layers per sequence model")
+    p.add_argument(
+        "--frame", default="auto", help="sim: ego, world or auto (ego if the camera moves)"
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE",
+        help="override a model config field, e.g. --set vpp_reach=1.0 (repeatable)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -101,12 +108,12 @@ def setup(args: argparse.Namespace):
     else:
         cfg = model_config(
             args.model or "ost", t_obs=args.t_obs, t_pred=args.t_pred,
-            d_model=args.d_model, layers=args.layers,
+            d_model=args.d_model, layers=args.layers, **parse_sets(args.set),
         )  # fmt: skip
         model = build_model(cfg)
     data_cfg = DataConfig(
         spec=args.data, protocol=args.protocol, t_obs=args.t_obs, t_pred=args.t_pred,
-        stride=args.stride, split_seed=0, index_dir=args.index_dir,
+        stride=args.stride, split_seed=0, index_dir=args.index_dir, frame=args.frame,
     )  # fmt: skip
     return model, data_cfg, None
 

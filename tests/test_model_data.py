@@ -34,7 +34,7 @@ def index(sim, tmp_path_factory):
 
 def test_items_invert_to_the_windows_pixels_and_metres(index):
     w = index[0]
-    item = window_item(w)
+    item = window_item(w, frame="world")
     n = w.out_of_sight.n
     b = Collate(T_OBS)([item])
     px = b.pixels(b.out_vis)[0, :n].numpy()
@@ -51,9 +51,42 @@ def test_items_invert_to_the_windows_pixels_and_metres(index):
     np.testing.assert_allclose(gps[gok], np.swapaxes(w.out_of_sight.gps, 0, 1)[:n][gok], atol=1e-3)
 
 
+def test_ego_frame_items_hold_each_frames_forward_and_left_offsets_from_the_camera(index):
+    # a window whose camera heads away from the world x axis (in a grid town, along y)
+    w = next(
+        index[k] for k in range(len(index)) if np.abs(np.sin(index[k].ego_pose[:, 3])).max() > 0.5
+    )
+    assert np.ptp(w.ego_pose[:, 0]) + np.ptp(w.ego_pose[:, 1]) > 1.0  # the camera moves
+    b = Collate(T_OBS)([window_item(w)])  # auto: ego for a moving camera
+    n = w.out_of_sight.n
+    got = b.metres(b.out_pos)[0, :n].numpy()  # (n, L, 2)
+    pok = b.out_pos_ok[0, :n].numpy()
+    checked = 0
+    for j in range(n):
+        for t in np.flatnonzero(pok[j])[::7]:
+            x, y = w.out_of_sight.pos[t, j, :2]
+            cx, cy, yaw = w.ego_pose[t, 0], w.ego_pose[t, 1], w.ego_pose[t, 3]
+            dx, dy = x - cx, y - cy
+            forward = dx * np.cos(yaw) + dy * np.sin(yaw)
+            left = -dx * np.sin(yaw) + dy * np.cos(yaw)
+            np.testing.assert_allclose(got[j, t], [forward, left], atol=1e-3)
+            checked += 1
+    assert checked > 3
+    # a target the camera images lies ahead of it
+    vis = (b.out_vis_ok[0, :n] & b.out_pos_ok[0, :n]).numpy()
+    assert vis.any() and (got[vis][:, 0] > 0).all()
+    gps = b.metres(b.out_gps)[0, :n].numpy()
+    gok = b.out_gps_ok[0, :n].numpy() & pok
+    err = np.linalg.norm(gps - got, axis=-1)[gok]
+    world_err = np.linalg.norm(
+        np.swapaxes(w.out_of_sight.gps - w.out_of_sight.pos[..., :2], 0, 1)[:n], axis=-1
+    )[gok]
+    np.testing.assert_allclose(err, world_err, atol=1e-3)  # a rigid motion per frame
+
+
 def test_the_true_homography_maps_exact_positions_onto_the_exact_projections(index):
     b = Collate(T_OBS)([window_item(index[k]) for k in range(min(4, len(index)))])
-    p = project(b.H.unsqueeze(1).expand(-1, b.out_pos.shape[1], -1, -1, -1), b.out_pos, bound=1e6)
+    p = project(b.H.unsqueeze(1).expand(-1, b.out_pos.shape[1], -1, -1, -1), b.out_pos, reach=1e6)
     ok = b.out_vis_ok & b.out_pos_ok & b.out_agent.unsqueeze(-1)
     err = (b.pixels(p) - b.pixels(b.out_vis)).norm(dim=-1)[ok]
     assert ok.sum() > 0

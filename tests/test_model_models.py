@@ -78,6 +78,53 @@ def test_projection_divides_by_depth():
     torch.testing.assert_close(project(H.expand(1, 3, 3), s), torch.tensor([[0.5, -1.5]]))
 
 
+def test_projection_is_exact_near_the_image_and_squashed_smoothly_beyond():
+    H = torch.eye(3).expand(1, 3, 3)  # (x, y) -> (x, y)
+    s = torch.tensor([[0.9, 0.2], [5.0, -3.0], [3.0, 0.5]])
+    p = project(H.expand(3, 3, 3), s, reach=0.5, centre=0.5, margin=0.1)
+    # within 0.5 of the centre: exact; beyond: 0.5 + 0.5 + 0.1 tanh((|p - 0.5| - 0.5) / 0.1)
+    far = 1.0 + 0.1 * np.tanh(4.0 / 0.1)
+    expect = [[0.9, 0.2], [far, 0.5 - (far - 0.5)], [1.0 + 0.1 * np.tanh(2.0 / 0.1), 0.5]]
+    torch.testing.assert_close(p, torch.tensor(expect, dtype=torch.float32), atol=1e-6, rtol=0)
+    # the margin defaults to the reach: at most 2 * reach from the centre
+    q = project(H, torch.tensor([[3.0, 0.5]]), reach=0.5)
+    torch.testing.assert_close(
+        q, torch.tensor([[1.0 + 0.5 * np.tanh(2.0 / 0.5), 0.5]], dtype=torch.float32)
+    )
+
+
+def test_the_learned_image_range_starts_at_the_config_and_keeps_its_floor():
+    from model.ost import MARGIN_MIN, REACH_MIN
+
+    model = build_model(model_config("ost", vpp_reach=0.4, vpp_margin=0.15, **TINY))
+    sq = model.squash()
+    torch.testing.assert_close(sq["reach"], torch.tensor([0.4, 0.4]))
+    torch.testing.assert_close(sq["margin"], torch.tensor([0.15, 0.15]))
+    torch.testing.assert_close(sq["centre"], torch.tensor([0.5, 0.5]))
+    with torch.no_grad():  # however far training pushes them, neither reaches 0
+        model._reach.fill_(-80.0)
+        model._margin.fill_(-80.0)
+    sq = model.squash()
+    assert REACH_MIN == 0.05 and MARGIN_MIN == 0.02
+    torch.testing.assert_close(sq["reach"], torch.tensor([0.05, 0.05]))
+    torch.testing.assert_close(sq["margin"], torch.tensor([0.02, 0.02]))
+
+
+def test_set_overrides_are_typed_and_bad_ones_named():
+    from model.config import parse_sets
+    from model.errors import DataError
+
+    got = parse_sets(["vpp_reach=0.25", "sde=false", "d_model=32", "opd_prior=cv"])
+    assert got == {"vpp_reach": 0.25, "sde": False, "d_model": 32, "opd_prior": "cv"}
+    assert isinstance(got["d_model"], int)
+    with pytest.raises(DataError, match="bogus"):
+        parse_sets(["bogus=1"])
+    with pytest.raises(DataError, match="not a int"):
+        parse_sets(["d_model=abc"])
+    with pytest.raises(DataError, match="not a bool"):
+        parse_sets(["sde=maybe"])
+
+
 def test_fill_gaps_holds_the_last_valid_fix_and_back_fills_the_start():
     x = torch.tensor([[[0.0], [1.0], [2.0], [3.0], [4.0]]])
     ok = torch.tensor([[False, True, False, False, True]])
