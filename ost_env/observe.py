@@ -23,6 +23,7 @@ it to the exact positions in the same frame gives back the exact ``center2d`` / 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,34 +32,6 @@ import numpy as np
 from ost_env.config import EnvConfig
 from ost_env.spaces import shapes, type_codes
 from simgen.window_cut import Window
-
-
-@dataclass(frozen=True)
-class SensorFrame:
-    """Per-frame 2-D transforms ``s = R[t] @ (p - o[t]) / scale`` (p world metres, s units)."""
-
-    R: np.ndarray  # (L, 2, 2)
-    o: np.ndarray  # (L, 2) metres
-    yaw: np.ndarray  # (L,) the frame's x axis, radians from world +x
-    scale: float
-
-    def apply(self, p: np.ndarray) -> np.ndarray:
-        """World points (n, S, 2) metres at the window's first n frames -> (n, S, 2) units."""
-        n = len(p)
-        return _rotate(self.R[:n, None], p - self.o[:n, None]) / self.scale
-
-    def camera(self, DP: np.ndarray) -> np.ndarray:
-        """(L, 3, 4) maps of sensor points (x, y, z, 1) units to (u/W, v/H, 1) * w, scaled so
-        that ``w`` is the depth in units; ``DP`` (L, 3, 4) is ``diag(1/W, 1/H, 1) @ P``."""
-        L = len(DP)
-        S = np.zeros((L, 4, 4))
-        S[:, :2, :2] = self.scale * np.transpose(self.R, (0, 2, 1))
-        S[:, :2, 3] = self.o
-        S[:, 2, 2] = self.scale
-        S[:, 3, 3] = 1.0
-        C = DP @ S
-        c = C[:, 2, :3]
-        return C / np.sqrt(np.add.reduce(c * c, axis=1))[:, None, None]  # np.linalg.norm's sums
 
 
 def _rot(yaw: np.ndarray) -> np.ndarray:
@@ -97,30 +70,6 @@ def resolve_frame(cfg: EnvConfig, moving: bool) -> str:
     if cfg.sensor_frame != "auto":
         return cfg.sensor_frame
     return "ego" if moving else "world"
-
-
-def sensor_frame(
-    mode: str, pose: np.ndarray, origin: tuple[float, float], scale: float
-) -> SensorFrame:
-    """The transforms of ``mode`` for ground poses (L, 3) = x, y, yaw."""
-    L = len(pose)
-    if mode == "world":
-        yaw = np.zeros(L)
-        o = np.repeat(np.asarray(origin, dtype=np.float64)[None], L, axis=0)
-    elif mode == "window":
-        yaw = np.full(L, pose[0, 2])
-        o = np.repeat(pose[:1, :2], L, axis=0)
-    else:  # ego
-        yaw, o = pose[:, 2].copy(), pose[:, :2].copy()
-    return SensorFrame(_rot(yaw), o, yaw, float(scale))
-
-
-def odometry(pose: np.ndarray, dt: float, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """Noisy ground poses (L, 3): ``pose`` plus a random walk that is zero at frame 0."""
-    steps = rng.normal(size=(len(pose), 3)) * sigma * np.sqrt(dt)
-    steps[:, 2] *= 0.1
-    steps[0] = 0.0
-    return pose + np.cumsum(steps, axis=0)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -221,6 +170,8 @@ class Encoder:
         self.truth_center2d = np.where(self.truth_valid[..., None], c2, 0.0)
         self.truth_pos = _zero_nan(np.swapaxes(slots.pos[..., outs, :], 1, 2))
         self.present_out = np.swapaxes(slots.present[..., outs], 1, 2)
+        self._ahead: tuple | None = None  # (first window, draws, arrays) read ahead
+        self._next = -1  # the window whose draw comes next, as read ahead
 
     def _final(self, key: str, a: np.ndarray) -> np.ndarray:
         """Observation key ``key`` of every window: clipped to its bounds, its dtype, its
@@ -234,45 +185,88 @@ class Encoder:
     def __len__(self) -> int:
         return len(self.ground)
 
+    def drawn(self, js: np.ndarray, noise: np.ndarray) -> dict[str, np.ndarray]:
+        """What depends on the odometry draws, for windows ``js`` (k,) whose (L, 3) standard
+        normal draws are ``noise`` (k, L, 3) (rows of windows that do not move are unused):
+        the observation's ``in_gps``, ``out_gps``, ``ego_motion`` and ``camera``,
+        ``camera_pose``, and the truth's ``truth_sensor``, ``truth_camera``,
+        ``truth_camera_pose``. The odometry is ``pose + cumsum(noise * odometry_noise *
+        sqrt(dt))`` (yaw a tenth, zero at frame 0); sensor-frame points are ``R(-yaw_t) (p -
+        o_t) / gps_scale`` with the frame's ``yaw_t``, ``o_t`` (see the module docstring);
+        ``camera`` is ``diag(1/W, 1/H, 1) P`` times the inverse map, scaled to unit depth
+        rows. Cosines are taken window by window, so a window's values do not depend on
+        which others are computed with it."""
+        cfg, sl, A, B, To = self.cfg, self.slots, self.A, self.B, self.cfg.t_obs
+        ground, moving, scale = self.ground[js], self.moving[js], cfg.gps_scale
+        steps = noise * cfg.odometry_noise * np.sqrt(1.0 / sl.fps)
+        steps[..., 2] *= 0.1
+        steps[:, 0] = 0.0
+        noisy = np.where(moving[:, None, None], ground + np.cumsum(steps, axis=1), ground)
+        k, L = ground.shape[:2]
+        yaw, o = np.zeros((k, L)), np.empty((k, L, 2))
+        R, R0 = np.empty((k, L, 2, 2)), np.empty((k, 2, 2))
+        for i in range(k):
+            mode = resolve_frame(cfg, bool(moving[i]))
+            if mode == "world":
+                o[i] = self.origin[js[i]]
+            elif mode == "window":
+                yaw[i], o[i] = noisy[i, 0, 2], noisy[i, 0, :2]
+            else:
+                yaw[i], o[i] = noisy[i, :, 2], noisy[i, :, :2]
+            R[i], R0[i] = _rot(yaw[i]), _rot(noisy[i, :1, 2])[0]
+        sensor = _rotate(R[:, :, None], self.pts[js] - o[:, :, None]) / scale
+        valid, ego = self.valid[js], sl.ego_pose[js]
+        rel = _rotate(R0[:, None], noisy[:, :To, :2] - noisy[:, :1, :2])
+        S = np.zeros((k, L, 4, 4))
+        S[..., :2, :2] = scale * np.swapaxes(R, -1, -2)
+        S[..., :2, 3], S[..., 2, 2], S[..., 3, 3] = o, scale, 1.0
+        C = self.DP[js] @ S
+        c = C[..., 2, :3]
+        camera = C / np.sqrt(np.add.reduce(c * c, axis=-1))[..., None, None]
+        pose = [sensor[:, :, -1], ego[..., 2:3] / scale, _wrap(ego[..., 3:4] - yaw[..., None])]
+        camera_pose = np.concatenate([*pose, ego[..., 4:6]], axis=-1)
+        exact = np.swapaxes(sensor[:, :, A + B : A + 2 * B], 1, 2)
+        out = {
+            "in_gps": np.where(valid[..., :A, None], sensor[:, :To, :A], 0.0),
+            "out_gps": np.where(valid[..., A:, None], sensor[:, :To, A : A + B], 0.0),
+            "ego_motion": np.concatenate(
+                [rel / scale, _wrap(noisy[:, :To, 2:] - noisy[:, :1, 2:])], axis=-1
+            ),
+            "camera": camera,
+            "camera_pose": camera_pose,
+        }
+        out = {key: self._final(key, a) for key, a in out.items() if key in self.shapes}
+        out["truth_sensor"] = np.where(self.present_out[js][..., None], exact, 0.0)
+        out["truth_camera"], out["truth_camera_pose"] = camera, camera_pose
+        return out
+
     def __call__(
         self, j: int, rng: np.random.Generator
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Window ``j``'s observation and truth; draws its odometry noise from ``rng``."""
-        cfg, sl, A, B = self.cfg, self.slots, self.A, self.B
-        To, ego, moving = cfg.t_obs, sl.ego_pose[j], bool(self.moving[j])
-        ground = self.ground[j]
-        noisy = odometry(ground, 1.0 / sl.fps, cfg.odometry_noise, rng) if moving else ground
-        origin = (float(self.origin[j, 0]), float(self.origin[j, 1]))
-        frame = sensor_frame(resolve_frame(cfg, moving), noisy, origin, cfg.gps_scale)
-        sensor = frame.apply(self.pts[j])
-        valid = self.valid[j]
-        drawn = {
-            "in_gps": np.where(valid[:, :A, None], sensor[:To, :A], 0.0),
-            "out_gps": np.where(valid[:, A:, None], sensor[:To, A : A + B], 0.0),
+        """Window ``j``'s observation and truth; draws its odometry noise from ``rng``.
+
+        At the first call the draws of this and the following windows are read ahead from a
+        copy of ``rng`` and their arrays computed at once; each call still makes its own
+        draw from ``rng`` (which so advances as before) and uses the arrays read ahead only
+        when the draw is the one foreseen and the windows come in order (else it computes
+        the window alone from the draw)."""
+        L, moving = self.cfg.length, bool(self.moving[j])
+        if self._ahead is None:
+            peek, js = copy.deepcopy(rng), np.arange(j, len(self))
+            noise = np.zeros((len(js), L, 3))
+            noise[self.moving[js]] = peek.normal(size=(int(self.moving[js].sum()), L, 3))
+            self._ahead, self._next = (j, noise, self.drawn(js, noise)), j
+        start, noise, rows = self._ahead
+        draw = rng.normal(size=(L, 3)) if moving else np.zeros((L, 3))
+        if j == self._next and (not moving or np.array_equal(draw, noise[j - start])):
+            self._next, i = j + 1, j - start
+        else:  # not the foreseen draw (rng used elsewhere) or out of order: this one alone
+            self._next, rows, i = -1, self.drawn(np.array([j]), draw[None]), 0
+        sl = self.slots
+        obs = {
+            key: (self.fixed[key][j] if key in self.fixed else rows[key][i]).copy()
+            for key in self.shapes
         }
-        rel = _rotate(_rot(noisy[:1, 2]), noisy[:To, :2] - noisy[0, :2])
-        drawn["ego_motion"] = np.concatenate(
-            [rel / cfg.gps_scale, _wrap(noisy[:To, 2:] - noisy[0, 2])], axis=1
-        )
-        camera = frame.camera(self.DP[j])
-        camera_pose = np.concatenate(
-            [
-                sensor[:, -1],
-                ego[:, 2:3] / cfg.gps_scale,
-                _wrap(ego[:, 3:4] - frame.yaw[:, None]),
-                ego[:, 4:6],
-            ],
-            axis=1,
-        )
-        if cfg.expose_camera:
-            drawn["camera"] = camera
-            drawn["camera_pose"] = camera_pose
-        obs = {}
-        for key in self.shapes:
-            obs[key] = self.fixed[key][j].copy() if key in self.fixed else None
-            if key in drawn:
-                obs[key] = self._final(key, drawn[key][None])[0]
-        exact = np.swapaxes(sensor[:, A + B : A + 2 * B], 0, 1)
         truth = {
             "scene_id": int(sl.scene_id[j]),
             "t0": int(sl.t0[j]),
@@ -280,11 +274,11 @@ class Encoder:
             "truth_center2d": self.truth_center2d[j].copy(),
             "truth_valid": self.truth_valid[j].copy(),
             "truth_pos": self.truth_pos[j].copy(),
-            "truth_sensor": np.where(self.present_out[j][..., None], exact, 0.0),
+            "truth_sensor": rows["truth_sensor"][i].copy(),
             "truth_P": sl.P[j].copy(),
-            "truth_camera": camera,
-            "truth_camera_pose": camera_pose,
-            "truth_ego_pose": ego.copy(),
+            "truth_camera": rows["truth_camera"][i].copy(),
+            "truth_camera_pose": rows["truth_camera_pose"][i].copy(),
+            "truth_ego_pose": sl.ego_pose[j].copy(),
         }
         return obs, truth
 

@@ -136,3 +136,30 @@ def test_live_episodes_stack_what_the_cut_windows_hold(cache):  # noqa: F811
             ), f.name
     finally:
         env.close()
+
+
+def test_observations_follow_the_env_rng_even_when_others_draw_from_it(dataset):  # noqa: F811
+    """The encoder reads an episode's odometry draws ahead from a copy of np_random; when
+    someone else draws from np_random between steps, the step's own draw differs from the
+    foreseen one and the window is computed from the actual draw: every step equals the
+    shown window encoded alone from a copy of np_random taken just before the step."""
+    import copy
+
+    from ost_env.observe import encode
+
+    env = gym.make("OST-Urban-v0", config=replay(dataset, expose_camera=True)).unwrapped
+    env.reset(seed=4)
+    env.action_space.seed(0)
+    for k in range(14):
+        if k % 3 == 1:
+            env.np_random.normal()  # a draw the encoder did not foresee
+        before = copy.deepcopy(env.np_random)
+        obs, _, term, _, info = env.step(env.action_space.sample())
+        if term:
+            env.reset()
+            continue
+        want, want_truth = encode(env.window, env.config, before)
+        assert gym.utils.env_checker.data_equivalence(obs, want, exact=True), k
+        truth = {key: info[key] for key in want_truth}
+        assert gym.utils.env_checker.data_equivalence(truth, want_truth, exact=True), k
+        assert env.np_random.bit_generator.state == before.bit_generator.state  # same draws
