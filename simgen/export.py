@@ -17,6 +17,7 @@ from simgen.dataset import Dataset
 from simgen.dataset.export import FORMATS, export
 from simgen.errors import SimgenError, cli_errors
 from simgen.panorama import panorama_view
+from simgen.scene import Scene
 from simgen.window_cut import scene_windows
 from simgen.window_index import WindowIndex
 from simgen.windows import WindowConfig
@@ -53,6 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride).validate()
     ds = Dataset(args.dataset)
+    memo: dict[int, Scene] = {}
+
+    def scene_of(sid: int) -> Scene:  # windows come scene by scene: keep the last one
+        if sid not in memo:
+            memo.clear()
+            memo[sid] = ds.scene(sid)
+        return memo[sid]
+
     has_pano = bool(ds.config.camera.panorama)
     view = args.view
     if view == "auto":
@@ -67,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         windows = (
             w for sc in ds for w in scene_windows(panorama_view(sc), "masked", cfg, args.seed)
         )
-        n = export(windows, args.format, args.out, args.agents, frame="robot")
+        n = export(windows, args.format, args.out, args.agents, "robot", scene_of)
         print(f"wrote {n} windows to {args.out} ({args.format}, panorama pixels)")
         return 0
     index = WindowIndex(args.dataset, "masked", cfg, seed=args.seed, index_dir=args.index_dir)
@@ -76,7 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.dataset} has no masked window of {cfg.t_obs} + {cfg.t_pred} frames; "
             "pass shorter --t-obs/--t-pred"
         )
-    n = export((index[k] for k in range(len(index))), args.format, args.out, args.agents)
+    windows = (index[k] for k in range(len(index)))
+    n = export(windows, args.format, args.out, args.agents, "world", scene_of)
     print(f"wrote {n} windows to {args.out} ({args.format})")
     return 0
 

@@ -3,10 +3,14 @@
 * ``ost-pkl`` (Vi-Fi's ``vifi_data.pkl``): a dict of window lists, keys ``video`` (the scene,
   ``"scene<ID>"``), ``timestamp`` (the frames' times, s), ``bbx`` ``[L, N, 4]`` boxes
   ``[left, top, height, width]`` pixels (-1 where the agent is not in sight), ``imu``
-  ``[L, N, 19]`` (zeros: simgen's IMU channels differ from Vi-Fi's 19), ``nearst_gps`` and
-  ``interl_gps`` ``[L, N, 2]``: the noisy fix in metres about the camera's position at the
-  window's first frame (the same fix in both; the dataset's noise model decides its rate;
-  a dropped fix holds the last one).
+  ``[L, N, 19]`` and ``nearst_gps`` / ``interl_gps`` ``[L, N, 2]``, fixes in metres about
+  the camera's position at the window's first frame. Where the dataset stores the low-rate
+  variants (``--preset vifi``, any ``lowrate`` noise), ``nearst_gps`` is the stored
+  ``gps_nearest_{x,y}`` and ``interl_gps`` the stored ``gps_interp_{x,y}``; else both are
+  the ``gps`` fix. Where it stores an IMU, ``imu`` is the 19 ``imu_*`` columns in the order
+  the public OST loader concatenates them (GRAV, LINEAR, Quaternion, MAG, GYRO, ACCEL:
+  :data:`simgen.noise.imu.OST_ORDER`); else zeros. A fix or IMU sample whose ``*_valid`` is
+  False holds the last valid one (the first valid one before any; 0 with none).
 * ``jrdb-pkl`` (JRDB's ``jrdb.pkl``): a tuple ``(boxes_2d, centres_3d)`` of window lists,
   ``[L, N, 4]`` boxes ``[left, top, width, height]`` pixels (-1 where not in sight) and
   ``[L, N, 3]`` the noisy fix (x, y) and the exact height, metres about the camera.
@@ -27,13 +31,14 @@ from __future__ import annotations
 
 import os
 import pickle
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from simgen.errors import SimgenError
+from simgen.noise.imu import IMU_COLUMNS, OST_ORDER
 
 FORMATS = ("ost-pkl", "jrdb-pkl")
 
@@ -50,10 +55,33 @@ def _hold(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.where(ok.any(axis=0)[None, :, None], out, 0.0)
 
 
-def _window_arrays(w: Any, agents: int, frame: str = "world") -> dict[str, np.ndarray] | None:
+def _stored(scene: Any, frames: np.ndarray, ids: np.ndarray) -> dict[str, np.ndarray]:
+    """The scene's stored low-rate fixes and IMU (where it has those extra columns) of agents
+    ``ids`` over ``frames``: ``nearest`` / ``interp`` (L, N, 2) m with ``*_valid`` (L, N), and
+    ``imu`` (L, N, 19) in :data:`OST_ORDER` with ``imu_valid``."""
+    ex = scene.extras
+    col = {str(a): k for k, a in enumerate(scene.agent_id)}
+    k = np.array([col[str(a)] for a in ids], dtype=np.intp)
+    take = lambda name: ex[name][frames][:, k]  # noqa: E731
+    out = {}
+    for variant in ("nearest", "interp"):
+        if f"gps_{variant}_x" in ex:
+            out[variant] = np.stack([take(f"gps_{variant}_x"), take(f"gps_{variant}_y")], -1)
+            out[f"{variant}_valid"] = take(f"gps_{variant}_valid").astype(bool)
+    if all(c in ex for c in IMU_COLUMNS):
+        out["imu"] = np.stack([take(IMU_COLUMNS[i]) for i in OST_ORDER], -1)
+        ok = np.isfinite(out["imu"]).all(-1)
+        out["imu_valid"] = ok & take("imu_valid").astype(bool) if "imu_valid" in ex else ok
+    return out
+
+
+def _window_arrays(
+    w: Any, agents: int, frame: str = "world", scene: Any = None
+) -> dict[str, np.ndarray] | None:
     """(L, N, ...) arrays of one window's agents, or None with fewer than ``agents``;
     ``frame`` world: fixes about the camera's first position; robot: in the camera's frame
-    at each frame (x ahead, y left)."""
+    at each frame (x ahead, y left). ``scene``: the window's scene, whose stored low-rate
+    fixes and IMU give ``nearest``, ``interp`` and ``imu`` where it has them."""
     groups = [(w.in_sight, w.in_sight.n), (w.out_of_sight, w.out_of_sight.n)]
     ids = np.concatenate([g.agent_id[:n] for g, n in groups])
     whole = np.concatenate([g.present[:, :n].all(axis=0) for g, n in groups])
@@ -73,21 +101,33 @@ def _window_arrays(w: Any, agents: int, frame: str = "world") -> dict[str, np.nd
     x1, y1, x2, y2 = (box[..., k] for k in range(4))
     if frame == "robot":
         ego = w.ego_pose[:, None]  # (L, 1, 6)
-        d = _hold(cat("gps"), cat("gps_valid")) - ego[..., :2]
         c, s = np.cos(ego[..., 3]), np.sin(ego[..., 3])
-        gps = np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
+
+        def local(xy: np.ndarray, ok: np.ndarray) -> np.ndarray:
+            d = _hold(xy, ok) - ego[..., :2]
+            return np.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
+
         z = cat("pos")[..., 2:] - ego[..., 2:3]
     else:
         origin = np.array([*w.ego_pose[0, :2], 0.0])
-        gps = _hold(cat("gps") - origin[:2], cat("gps_valid"))
+        local = lambda xy, ok: _hold(xy - origin[:2], ok)  # noqa: E731
         z = cat("pos")[..., 2:] - origin[2]
+    gps = local(cat("gps"), cat("gps_valid"))
     fill = lambda a: np.where(seen[..., None], a, -1.0).astype(np.float32)  # noqa: E731
-    return {
+    out = {
         "ltrb_hw": fill(np.stack([x1, y1, y2 - y1, x2 - x1], -1)),
         "ltwh": fill(np.stack([x1, y1, x2 - x1, y2 - y1], -1)),
         "gps": gps.astype(np.float32),
         "centre": np.concatenate([gps, z], -1).astype(np.float32),
     }
+    if scene is not None:
+        st = _stored(scene, w.frames, ids[order])
+        for variant in ("nearest", "interp"):
+            if variant in st:
+                out[variant] = local(st[variant], st[f"{variant}_valid"]).astype(np.float32)
+        if "imu" in st:
+            out["imu"] = _hold(st["imu"], st["imu_valid"]).astype(np.float32)
+    return out
 
 
 def export(
@@ -96,18 +136,22 @@ def export(
     out: str | os.PathLike,
     agents: int = 3,
     frame: str = "world",
+    scene_of: Callable[[int], Any] | None = None,
 ) -> int:
     """Write ``windows`` (:class:`~simgen.window_cut.Window`, masked protocol) to ``out`` in
     layout ``fmt``, positions in ``frame`` (world or robot, see :func:`_window_arrays`);
-    returns the number written. (The window index is the caller's, so that this package
-    does not import it: :mod:`simgen.export` builds it.)"""
+    ``scene_of(scene_id)`` gives a window's :class:`~simgen.scene.Scene`, whose stored
+    low-rate fixes and IMU ``ost-pkl`` writes (None: the ``gps`` fix and zeros). Returns the
+    number written. (The window index is the caller's, so that this package does not
+    import it: :mod:`simgen.export` builds it.)"""
     if fmt not in FORMATS:
         raise SimgenError(f"unknown export format {fmt!r}; use one of: {', '.join(FORMATS)}")
     if agents < 0:
         raise SimgenError(f"--agents must be >= 0, got {agents}")
     rows = []
     for w in windows:
-        arrs = _window_arrays(w, agents, frame)
+        scene = scene_of(w.scene_id) if scene_of is not None and fmt == "ost-pkl" else None
+        arrs = _window_arrays(w, agents, frame, scene)
         if arrs is not None:
             rows.append((w, arrs))
     if not rows:
@@ -125,13 +169,14 @@ def export(
             ) from None
 
         t = torch.from_numpy
+        zeros = lambda a: torch.zeros((*a["gps"].shape[:2], 19))  # noqa: E731
         blob: Any = {
             "video": [f"scene{w.scene_id}" for w, _ in rows],
             "timestamp": [w.time.tolist() for w, _ in rows],
             "bbx": [t(a["ltrb_hw"]) for _, a in rows],
-            "imu": [torch.zeros((*a["gps"].shape[:2], 19)) for _, a in rows],
-            "nearst_gps": [t(a["gps"].copy()) for _, a in rows],
-            "interl_gps": [t(a["gps"].copy()) for _, a in rows],
+            "imu": [t(a["imu"]) if "imu" in a else zeros(a) for _, a in rows],
+            "nearst_gps": [t(a.get("nearest", a["gps"]).copy()) for _, a in rows],
+            "interl_gps": [t(a.get("interp", a["gps"]).copy()) for _, a in rows],
         }
     else:
         blob = ([a["ltwh"] for _, a in rows], [a["centre"] for _, a in rows])
