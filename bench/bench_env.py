@@ -3,8 +3,10 @@
     python bench/bench_env.py [--dataset data/sim] [--seconds 5] [--rounds 3]
 
 Each env takes random actions (resets included) for ``--seconds`` per round; rounds of the
-three envs alternate and each env counts its best round, because this machine's noise only
-ever adds time. Prints steps/s, frames/s (frames of 10 Hz clip the window moved per second:
+envs alternate and each env counts its best round, because this machine's noise only ever
+adds time. Replay runs twice: as made (each shard's SHA-256 checked at its first read, about
+0.4 s per 110 MB shard of ``make demo``, which a short bench meets for most shards) and with
+``verify_checksums=False``, the steady state of a long run whose shards are all checked. Prints steps/s, frames/s (frames of 10 Hz clip the window moved per second:
 ``stride`` per step) and each against highway-fast-v0, then the live env's reset times:
 the first reset (simulation start + warm-up; the map already cached), seeded resets (a
 restart each) and plain resets (the next clip of the running simulation).
@@ -71,12 +73,17 @@ def main(argv: list[str] | None = None) -> int:
 
     import highway_env  # noqa: F401
 
+    replay = {"dataset": a.dataset}
     envs = {
         "highway-fast-v0": gym.make("highway-fast-v0"),
-        "OST replay": gym.make("OST-Urban-v0", config={"dataset": a.dataset}),
+        "OST replay": gym.make("OST-Urban-v0", config=replay),
+        "OST replay (steady)": gym.make(
+            "OST-Urban-v0", config={**replay, "verify_checksums": False}
+        ),
         "OST live": gym.make("OST-Urban-v0"),
     }
-    stride = {"highway-fast-v0": None, "OST replay": 10, "OST live": 10}
+    stride = {name: 10 for name in envs}
+    stride["highway-fast-v0"] = None
     best: dict[str, float] = {}
     try:
         times = reset_times(envs["OST live"], a.resets)
@@ -88,10 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         for env in envs.values():
             env.close()
     base = best["highway-fast-v0"]
-    print(f"{'env':18} {'steps/s':>10} {'frames/s':>10} {'x highway-fast':>15}")
+    print(f"{'env':20} {'steps/s':>10} {'frames/s':>10} {'x highway-fast':>15}")
     for name, sps in best.items():
         frames = f"{sps * stride[name]:10.0f}" if stride[name] else f"{'':>10}"
-        print(f"{name:18} {sps:10.1f} {frames} {sps / base:15.1f}")
+        print(f"{name:20} {sps:10.1f} {frames} {sps / base:15.1f}")
     print(
         f"live reset: first {times['first'] * 1e3:.0f} ms (start + warm-up), "
         f"seeded {times['seeded'] * 1e3:.0f} ms (restart), plain {times['plain'] * 1e3:.0f} ms "

@@ -35,6 +35,7 @@ class EnvConfig:
     dataset: str | None = None  # None: live (own libsumo simulation); a folder: replay it
     split: str = "train"  # replay: train | valid | test (simgen's split by scene)
     index_dir: str | None = None  # replay: where the window index goes (default DATASET/windows)
+    verify_checksums: bool = True  # replay: check a shard's SHA-256 when first read (~4 ms/MB)
     preset: str = "urban"  # live: simgen scenario (urban: ego camera; vifi: fixed camera)
     map: str = "grid"  # live: grid | spider | rand, built once into cache_dir
     noise: str | None = None  # live: simgen --noise text (None: the generator's default)

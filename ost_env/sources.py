@@ -114,7 +114,7 @@ class ReplaySource:
         cfg = self.cfg
         root = Path(cfg.dataset).expanduser()
         try:
-            self.dataset = Dataset(root, cache_bytes=CACHE_BYTES)
+            self.dataset = Dataset(root, verify=cfg.verify_checksums, cache_bytes=CACHE_BYTES)
             frames = int(self.dataset.manifest["config"]["frames"])
             if frames < cfg.length:
                 raise ConfigError(

@@ -163,3 +163,24 @@ def test_observations_follow_the_env_rng_even_when_others_draw_from_it(dataset):
         truth = {key: info[key] for key in want_truth}
         assert gym.utils.env_checker.data_equivalence(truth, want_truth, exact=True), k
         assert env.np_random.bit_generator.state == before.bit_generator.state  # same draws
+
+
+def test_verify_checksums_checks_each_shard_when_first_read(dataset, tmp_path):  # noqa: F811
+    """A shard whose recorded SHA-256 does not match fails at its first read (here the
+    window index's build, at make) with one sentence; verify_checksums=False (a dataset
+    already checked) reads it as it is."""
+    import json
+    import shutil
+
+    copy_ = tmp_path / "ds"
+    shutil.copytree(dataset, copy_)
+    manifest = json.loads((copy_ / "manifest.json").read_text())
+    for rec in manifest["shards"]:
+        rec["files"]["tracks"]["sha256"] = "0" * 64
+    (copy_ / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ConfigError, match="does not match its checksum") as exc:
+        gym.make("OST-Urban-v0", config=replay(copy_)).reset(seed=0)  # (the index reads it)
+    assert "\n" not in str(exc.value)
+    trusting = gym.make("OST-Urban-v0", config=replay(copy_, verify_checksums=False))
+    obs, _ = trusting.reset(seed=0)
+    assert obs["out_mask"].sum() >= 1
