@@ -8,6 +8,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -127,7 +128,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=[],
         metavar="GROUP.FIELD=VALUE",
         help="override any config field, e.g. --set traffic.escorts=0 --set camera.far=80 "
-        "(groups: map, traffic, buildings, camera, windows; repeatable; applied last)",
+        "--set camera.mount.height=1.5 (groups: map, traffic, buildings, camera, windows; "
+        "repeatable; applied last, after --preset)",
     )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
@@ -140,27 +142,43 @@ SETTABLE = ("map", "traffic", "buildings", "camera", "windows")
 
 
 def apply_setting(cfg: GeneratorConfig, item: str) -> GeneratorConfig:
-    """``GROUP.FIELD=VALUE`` (VALUE as JSON, else as text) applied to ``cfg``."""
+    """``GROUP.FIELD=VALUE`` (VALUE as JSON, else as text) applied to ``cfg``; a field that
+    is itself a group of fields is reached with more dots (``camera.mount.height=1.5``)."""
     key, eq, text = item.partition("=")
-    group, dot, name = key.strip().partition(".")
-    if not eq or not dot or group not in SETTABLE:
+    path = [k.strip() for k in key.strip().split(".")]
+    if not eq or len(path) < 2 or path[0] not in SETTABLE or not all(path):
         raise SimgenError(
             f"--set {item!r} is not GROUP.FIELD=VALUE with GROUP one of {', '.join(SETTABLE)}; "
             "e.g. --set traffic.escorts=0"
         )
+    key = ".".join(path)
     try:
         value = json.loads(text)
     except json.JSONDecodeError:
         value = text
-    sub = getattr(cfg, group)
-    old = getattr(sub, name, None)
+    chain = [cfg]  # cfg, its group, ... down to the dataclass that holds the field
+    for k, name in enumerate(path[:-1]):
+        sub = getattr(chain[-1], name, None)
+        if not dataclasses.is_dataclass(sub):
+            raise SimgenError(
+                f"--set {key}={text}: {'.'.join(path[: k + 1])} has no fields to set; "
+                f"set it as {'.'.join(path[: k + 1])}=VALUE"
+            )
+        chain.append(sub)
+    old = getattr(chain[-1], path[-1], None)
     if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
+    if dataclasses.is_dataclass(old):
+        raise SimgenError(
+            f"--set {key}={text}: set {key}'s fields one by one, as {key}.FIELD=VALUE"
+        )
     if old is not None and type(value) is not type(old):
         raise SimgenError(
             f"--set {key}={text}: {key} is of type {type(old).__name__}, like its default {old!r}"
         )
-    return replace(cfg, **{group: replace(sub, **{name: value})})
+    for holder, name in zip(reversed(chain), reversed(path), strict=False):
+        value = replace(holder, **{name: value})
+    return value
 
 
 def config_from_args(a: argparse.Namespace) -> GeneratorConfig:

@@ -173,12 +173,33 @@ def test_preset_configs():
         ("traffic.ego_kind=boat", "unknown traffic.ego_kind 'boat'"),
         ("camera.rig=ring9", "unknown camera rig 'ring9'"),
         ("camera.panorama=fisheye", "unknown panorama 'fisheye'"),
+        ("camera.mount.heigth=1.5", "unknown option(s) heigth for Mount"),
+        ("camera.far.x=1", "camera.far has no fields to set"),
+        ("camera.mount=1.5", "as camera.mount.FIELD=VALUE"),
+        ("camera.mount.height=high", "camera.mount.height is of type float"),
     ],
 )
 def test_bad_camera_settings_are_one_sentence(flag, message, capsys, tmp_path):
     assert main(["--n", "1", "--out", str(tmp_path / "x"), "--set", flag]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_jrdb_mount_height_is_set_with_set(tmp_path):
+    out = tmp_path / "ds"
+    flags = ["--preset", "jrdb", "--n", "1", "--frames", "30", "--warmup", "30", "--seed", "4"]
+    run_generate([*flags, "--set", "camera.mount.height=1.5", "--out", out])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["camera"]["mount"]["height"] == 1.5
+    t, fr = tracks_with_frames(out)
+    # flat ground: every camera (rig and panorama share the mount) is 1.5 m over the agents'
+    # ground points, which the panorama puts fv * 1.5 / range below its centre row
+    np.testing.assert_allclose(fr["ego_z"] - t["z"], 1.5, atol=1e-9)
+    pano = json.loads(read_table(out, "scenes").to_pylist()[0]["cameras"])["panorama"]
+    ok = np.isfinite(t["pano_v"])
+    assert ok.sum() > 100
+    want = pano["cy"] + pano["fv"] * 1.5 / t["pano_range"][ok]
+    np.testing.assert_allclose(t["pano_v"][ok], want, atol=1e-6)
 
 
 def test_a_robot_has_no_escorts(capsys, tmp_path):
