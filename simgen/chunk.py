@@ -15,7 +15,7 @@ import numpy as np
 
 from simgen import camera as cam
 from simgen import seeds
-from simgen.backends.base import FrameBatch
+from simgen.backends.base import Backend, FrameBatch
 from simgen.backends.sumo import SumoBackend
 from simgen.backends.sumo_map import read_net
 from simgen.build import build_scene
@@ -72,10 +72,21 @@ def make_backend(
     net_file: Path,
     work_dir: Path | None = None,
     junction: str | None = None,
-) -> SumoBackend:
+) -> Backend:
     """The (not yet started) simulation of chunk ``chunk``: its traffic, seed and duration;
-    ``junction`` is the one a fixed camera watches (the focus traffic gathers there)."""
+    ``junction`` is the one a fixed camera watches (the focus traffic gathers there).
+    ``cfg.backend`` picks the simulator; highway-env is imported only for ``highway``."""
     t = cfg.traffic
+    if cfg.backend == "highway":
+        from simgen.backends.highway import HighwayBackend
+
+        return HighwayBackend(
+            cfg.map.kind,
+            cfg.dt,
+            seeds.sim_seed(cfg.seed, chunk),
+            vehicle_rate=t.vehicle_rate / 2,
+            pedestrians=t.focus_pedestrians,
+        )
     ego = cfg.camera.mode == "ego"
     focus = None
     if t.focus_pedestrians > 0 or (ego and t.escorts > 0):

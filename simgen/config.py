@@ -19,8 +19,9 @@ from simgen.panorama import get_panorama
 from simgen.rig import get_rig, rig_intrinsics_name
 from simgen.windows import PROTOCOLS, WindowConfig
 
-BACKENDS = ("sumo",)
+BACKENDS = ("sumo", "highway")
 MAP_KINDS = ("grid", "spider", "rand")
+HIGHWAY_MAPS = ("highway", "merge", "roundabout", "intersection")  # simgen.backends.highway_road
 CAMERA_MODES = ("ego", "static")
 EGO_KINDS = ("vehicle", "robot")
 # Fields added after simgen 0.3 that a manifest records only when set away from their
@@ -182,7 +183,8 @@ class GeneratorConfig:
             f"got --frames {self.frames}",
         )
         m = self.map
-        need(m.kind in MAP_KINDS, f"unknown map {m.kind!r}; use one of: {', '.join(MAP_KINDS)}")
+        kinds = HIGHWAY_MAPS if self.backend == "highway" else MAP_KINDS
+        need(m.kind in kinds, f"unknown map {m.kind!r}; use one of: {', '.join(kinds)}")
         need(2 <= m.size <= 20, f"map size must be in [2, 20], got {m.size}")
         need(30 <= m.spacing <= 1000, f"map spacing must be in [30, 1000] m, got {m.spacing}")
         need(1 <= m.lanes <= 4, f"map lanes must be in [1, 4], got {m.lanes}")
@@ -198,6 +200,10 @@ class GeneratorConfig:
         need(t.warmup >= 0, f"traffic warmup must be >= 0 s, got {t.warmup}")
         c = self.camera
         need(c.mode in CAMERA_MODES, f"unknown camera mode {c.mode!r}; use ego or static")
+        need(
+            self.backend != "highway" or (c.mode == "ego" and t.ego_kind == "vehicle"),
+            "the highway backend has an ego car camera only; use --camera ego",
+        )
         need(
             c.intrinsics in INTRINSICS_PRESETS,
             f"unknown intrinsics {c.intrinsics!r}; use one of: {', '.join(INTRINSICS_PRESETS)}",

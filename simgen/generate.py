@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import os
 import sys
@@ -55,8 +56,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=0,
         help="run seed; same seed and config, same dataset (default 0)",
     )
-    p.add_argument("--backend", default="sumo", help="simulator: sumo (default)")
-    p.add_argument("--map", default=None, help="road network: grid (default), spider or rand")
+    p.add_argument(
+        "--backend", default="sumo", help="simulator: sumo (default) or highway (highway-env)"
+    )
+    p.add_argument(
+        "--map",
+        default=None,
+        help="road network: grid (default), spider or rand; with --backend highway: highway "
+        "(default), merge, roundabout or intersection",
+    )
     p.add_argument(
         "--map-size",
         type=int,
@@ -193,9 +201,16 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         scenes_per_sim=a.scenes_per_sim,
         min_usable=None if a.min_usable == "none" else a.min_usable,
     )
+    kind = a.map
+    if a.backend == "highway":
+        if importlib.util.find_spec("highway_env") is None:
+            raise SimgenError(
+                "--backend highway needs highway-env, which is not installed; pip install -e ."
+            )
+        kind = "highway" if kind is None else kind
     m = {
         k: v
-        for k, v in (("kind", a.map), ("size", a.map_size), ("spacing", a.map_spacing))
+        for k, v in (("kind", kind), ("size", a.map_size), ("spacing", a.map_spacing))
         if v is not None
     }
     if m:
@@ -252,11 +267,25 @@ def produce_chunk(
 
 def map_dir_of(cfg: GeneratorConfig) -> str:
     """The map folder of a run, relative to the dataset (recorded in the manifest)."""
+    if cfg.backend == "highway":
+        return f"maps/highway-{cfg.map.kind}-s{cfg.seed}"
     return f"maps/{map_name(**asdict(cfg.map))}-s{cfg.seed}"
 
 
 def make_map(cfg: GeneratorConfig, root: Path) -> Path:
     """Build the run's map (if not there yet) into dataset folder ``root``; returns its folder."""
+    if cfg.backend == "highway":
+        from simgen.backends.highway_road import build_highway_map
+
+        m = cfg.map
+        return build_highway_map(
+            Path(root) / map_dir_of(cfg),
+            cfg.seed,
+            kind=m.kind,
+            lat0=m.lat0,
+            lon0=m.lon0,
+            buildings=asdict(cfg.buildings),
+        )
     return build_map(
         Path(root) / map_dir_of(cfg),
         cfg.seed,

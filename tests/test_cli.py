@@ -252,10 +252,14 @@ def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, t
         (["--fps", "-5"], r"--fps must be in \(0, 100\]"),
         (["--fps", "0"], r"--fps must be in"),
         (["--frames", "1"], r"--frames must be at least 2"),
-        (["--backend", "carla"], r"unknown backend 'carla'; use one of: sumo"),
+        (["--backend", "carla"], r"unknown backend 'carla'; use one of: sumo, highway"),
         (
-            ["--backend", "highway"],
-            r"unknown backend 'highway'; use one of: sumo",
+            ["--backend", "highway", "--map", "grid"],
+            r"unknown map 'grid'; use one of: highway, merge, roundabout, intersection",
+        ),
+        (
+            ["--backend", "highway", "--camera", "static"],
+            r"the highway backend has an ego car camera only; use --camera ego",
         ),
         (["--preset", "moon"], r"unknown preset 'moon'; use one of: urban"),
         (["--map", "moon"], r"unknown map 'moon'; use one of: grid"),

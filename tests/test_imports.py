@@ -41,21 +41,32 @@ def test_the_import_contract_holds():
     assert "Contracts: 4 kept, 0 broken." in proc.stdout, proc.stdout
 
 
-def test_the_sumo_backend_loads_no_noise_config_or_dataset_code():
+@pytest.mark.parametrize("backend", ["sumo", "highway"])
+def test_a_backend_loads_no_noise_config_or_dataset_code(backend):
     code = (
-        "import sys, simgen.backends.sumo\n"
+        f"import sys, simgen.backends.{backend}\n"
         "print('\\n'.join(sorted(m for m in sys.modules if m.startswith('simgen'))))"
     )
     proc = _python("-c", code)
     assert proc.returncode == 0, proc.stderr
     loaded = proc.stdout.split()
-    assert "simgen.backends.sumo" in loaded  # the probe saw the import
+    assert f"simgen.backends.{backend}" in loaded  # the probe saw the import
     bad = [
         m
         for m in loaded
         if m == "simgen.config" or m.split(".")[:2] in (["simgen", "noise"], ["simgen", "dataset"])
     ]
-    assert bad == [], f"import simgen.backends.sumo loads {bad}"
+    assert bad == [], f"import simgen.backends.{backend} loads {bad}"
+
+
+def test_highway_env_is_imported_only_when_its_backend_is_used():
+    code = (
+        "import sys, simgen.generate, simgen.chunk, simgen.backends.highway\n"
+        "print('highway_env' in sys.modules, 'gymnasium' in sys.modules)"
+    )
+    proc = _python("-c", code)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["False", "False"]
 
 
 @pytest.mark.parametrize("module", ["generate", "renoise", "sweep", "preview"])
