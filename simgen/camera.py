@@ -206,7 +206,10 @@ def project_box_rows(
     axes[1] = (0.5 * size[:, 0]) * (c * Q[0] + s * Q[1])  # half-length, along the heading
     axes[2] = (0.5 * size[:, 1]) * (c * Q[1] - s * Q[0])  # half-width, to the left
     axes[3] = size[:, 2] * Q[2]  # height
-    corners = (_CORNER_SIGNS @ axes.reshape(4, 3 * M)).reshape(8, 3, M)
+    # corners[k] = sum_j _CORNER_SIGNS[k, j] * axes[j], summed in j order as a matrix product
+    # does, written out: BLAS threads for an 8 x 4 product cost more than they save.
+    S = _CORNER_SIGNS[:, :, None, None]  # (8, 4, 1, 1)
+    corners = ((axes[0] * S[:, 0] + axes[1] * S[:, 1]) + axes[2] * S[:, 2]) + axes[3] * S[:, 3]
     depth = axes[0, 2].copy()
     ahead = depth > 0
     center2d = (axes[0, :2] / np.where(ahead, depth, 1.0)).T

@@ -46,7 +46,7 @@ import numpy as np
 from simgen import camera as cam
 from simgen.errors import SimgenError
 from simgen.scene import Scene
-from simgen.visibility import GRID, BuildingIndex
+from simgen.visibility import GRID, BuildingIndex, mark_hidden, nearer_pairs
 
 
 @dataclass(frozen=True)
@@ -136,29 +136,49 @@ def project_points(
     return uv, rho
 
 
+def _points_rows_last(pos: np.ndarray, heading: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """(3, 9, M) x, y, z of each row's reference point and its 8 box corners in the order of
+    :func:`simgen.camera.box_corners` (the same arithmetic, so the same values), rows last."""
+    M = len(pos)
+    c, s = np.cos(heading), np.sin(heading)
+    signs = cam._GROUND_SIGNS  # (4, 2)
+    dl = signs[:, 0, None] * (0.5 * size[:, 0])  # (4, M)
+    dw = signs[:, 1, None] * (0.5 * size[:, 1])
+    out = np.empty((3, 9, M))
+    out[:, 0] = pos.T
+    out[0, 1:5] = pos[:, 0] + dl * c - dw * s
+    out[1, 1:5] = pos[:, 1] + dl * s + dw * c
+    out[0, 5:], out[1, 5:] = out[0, 1:5], out[1, 1:5]
+    out[2, 1:5] = pos[:, 2]
+    out[2, 5:] = pos[:, 2] + size[:, 2]
+    return out
+
+
 def project_box_rows(
     pano: Panorama, E: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One agent state per row: E (M, 3, 4), pos (M, 3), heading (M,), size (M, 3) ->
     ``center2d`` (M, 2), ``box2d`` (M, 4) x1, y1, x2, y2 (the seam rule above) and ``rho`` (M,)."""
-    pts = np.concatenate([pos[:, None], cam.box_corners(pos, heading, size)], axis=1)
-    x, y, z = _camera_frame(E, pts)  # (M, 9): the reference point, then the 8 corners
+    # Rows last, (9, M): numpy reduces a short trailing axis row by row, leading ones at once.
+    P = _points_rows_last(pos, heading, size)  # (3, 9, M): coordinate, point, row
+    Q = np.ascontiguousarray(E.transpose(1, 2, 0))  # (3, 4, M)
+    x, y, z = (Q[i, 0] * P[0] + Q[i, 1] * P[1] + Q[i, 2] * P[2] + Q[i, 3] for i in range(3))
     rho = np.hypot(x, z)
     phi = np.arctan2(-x, z)
-    ok = (rho > 0).all(axis=1)
+    ok = (rho > 0).all(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        u0 = _wrap(pano.cx - pano.fu * phi[:, 0], pano.width)
+        u0 = _wrap(pano.cx - pano.fu * phi[0], pano.width)
         v = pano.c_y + pano.f_v * y / rho
-        d = np.mod(phi[:, 1:] - phi[:, :1] + np.pi, 2 * np.pi) - np.pi  # (M, 8) about the ref
-        uc = u0[:, None] - pano.fu * d
-        x1, x2 = uc.min(axis=1), uc.max(axis=1)
-        ok &= (d.max(axis=1) - d.min(axis=1)) < np.pi
+        d = np.mod(phi[1:] - phi[:1] + np.pi, 2 * np.pi) - np.pi  # (8, M) about the ref
+        uc = u0 - pano.fu * d
+        x1, x2 = uc.min(axis=0), uc.max(axis=0)
+        ok &= (d.max(axis=0) - d.min(axis=0)) < np.pi
         shift = np.where(x1 < 0, pano.width, 0.0)
-    center = np.stack([u0, v[:, 0]], axis=-1)
-    center[rho[:, 0] <= 0] = np.nan
-    box = np.stack([x1 + shift, v[:, 1:].min(axis=1), x2 + shift, v[:, 1:].max(axis=1)], axis=-1)
+    center = np.stack([u0, v[0]], axis=-1)
+    center[rho[0] <= 0] = np.nan
+    box = np.stack([x1 + shift, v[1:].min(axis=0), x2 + shift, v[1:].max(axis=0)], axis=-1)
     box[~ok] = np.nan
-    return center, box, rho[:, 0].copy()
+    return center, box, rho[0].copy()
 
 
 def occlusion(
@@ -190,26 +210,20 @@ def occlusion(
     su = b[0] + GRID[:, None] * (b[2] - b[0])  # (3, M), unwrapped columns
     sv = b[1] + GRID[:, None] * (b[3] - b[1])
     hidden = np.zeros((3, 3, M), dtype=bool)
-    occ_flat = np.flatnonzero(occluders)
-    if len(occ_flat):
-        occ_t, occ_a = np.divmod(occ_flat, N)
-        counts = np.bincount(occ_t, minlength=T)
-        width = counts.max()
-        slot = np.arange(len(occ_t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        obox = np.full((4, width, T), np.nan)
-        orho = np.full((width, T), np.inf)
-        oid = np.full((width, T), -1)
-        obox[:, slot, occ_t] = box2d.reshape(-1, 4).take(occ_flat, axis=0).T
-        orho[slot, occ_t] = rho.reshape(-1).take(occ_flat)
-        oid[slot, occ_t] = occ_a
-        ob = obox[:, :, ti]  # (4, W', M)
-        nearer = (orho[:, ti] < d) & (oid[:, ti] != ai)
-        with np.errstate(invalid="ignore"):
-            # a sample column is inside a box that may cross the seam: its offset from the
-            # box's left edge, taken modulo W, is at most the box's width
-            in_u = np.mod(su[:, None] - ob[0], W) <= (ob[2] - ob[0])  # (3, W', M)
-            in_v = (sv[:, None] >= ob[1]) & (sv[:, None] <= ob[3]) & nearer
-        hidden |= (in_v[:, None] & in_u[None]).any(axis=2)
+    m, ob, _ = nearer_pairs(flat, sv, box2d, rho, occluders)
+    with np.errstate(invalid="ignore"):
+        # Columns, first for the box: its left sample's offset from the occluder's left
+        # edge, modulo W, within the occluder's width, or its samples wrapping round to it
+        # (1 px looser than the samples' test, so no pair that shares a sample is dropped).
+        lo = np.mod(su[0, m] - ob[0], W)
+        keep = (lo <= ob[2] - ob[0] + 1.0) | (lo + (su[2, m] - su[0, m]) >= W - 1.0)
+        m, ob = m[keep], ob[:, keep]
+        # a sample column is inside a box that may cross the seam: its offset from the
+        # box's left edge, taken modulo W, is at most the box's width
+        s_u, s_v = su[:, m], sv[:, m]
+        in_u = np.mod(s_u - ob[0], W) <= (ob[2] - ob[0])  # (3, P)
+        in_v = (s_v >= ob[1]) & (s_v <= ob[3])
+    mark_hidden(hidden, in_u, in_v, m)
     if buildings is not None and buildings.tree is not None:
         # One horizontal ray per sample column, to the agent's range at that azimuth.
         phi = (pano.cx - su) / pano.fu  # (3, M)

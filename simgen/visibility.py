@@ -78,6 +78,44 @@ class BuildingIndex:
         return out
 
 
+def nearer_pairs(
+    flat: np.ndarray, sv: np.ndarray, box2d: np.ndarray, depth: np.ndarray, occluders: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (candidate, occluder) pairs that may hide a sample: same frame, another agent,
+    nearer, and a box whose rows reach the candidate's sample rows ``sv`` (3, M).
+
+    ``flat``: (M,) the candidates' indices into the (T, N) grids; returns candidate index
+    (P,), the occluder boxes (4, P) and depths (P,). Every pair left out hides no sample,
+    so the exact per-sample tests over these pairs decide what testing all pairs does.
+    """
+    T, N = depth.shape
+    ti, ai = np.divmod(flat, N)
+    occ_flat = np.flatnonzero(occluders)  # sorted: frame by frame
+    occ_t, occ_a = np.divmod(occ_flat, N)
+    counts = np.bincount(occ_t, minlength=T)
+    first = np.cumsum(counts) - counts  # each frame's first occluder
+    per = counts[ti]  # the candidate's frame's occluders
+    m = np.repeat(np.arange(len(flat)), per)
+    o = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per - first[ti], per)
+    obox = box2d.reshape(-1, 4).take(occ_flat, axis=0).T  # (4, O)
+    odepth = depth.reshape(-1).take(occ_flat)
+    d = depth.reshape(-1).take(flat)
+    with np.errstate(invalid="ignore"):
+        keep = (odepth[o] < d[m]) & (occ_a[o] != ai[m])
+        m, o = m[keep], o[keep]
+        # rows: some sample row (sv[0] <= sv[1] <= sv[2]) lies within the occluder's rows
+        keep = (obox[1, o] <= sv[2, m]) & (obox[3, o] >= sv[0, m])
+    m, o = m[keep], o[keep]
+    return m, obox[:, o], odepth[o]
+
+
+def mark_hidden(hidden: np.ndarray, in_u: np.ndarray, in_v: np.ndarray, m: np.ndarray) -> None:
+    """``hidden`` (3, 3, M) |= samples inside an occluder's box: ``in_u`` / ``in_v`` (3, P)
+    the pairs' sample columns / rows inside it, ``m`` (P,) the pairs' candidates."""
+    r, c, k = np.nonzero(in_v[:, None] & in_u[None])
+    hidden[r, c, m[k]] = True
+
+
 @lru_cache(maxsize=4)
 def _cached_inverse(K: tuple[float, ...]) -> np.ndarray:
     return np.linalg.inv(np.array(K).reshape(3, 3))
@@ -119,25 +157,14 @@ def occlusion(
     sv = b[1] + GRID[:, None] * (b[3] - b[1])  # (3, M) sample rows
     hidden = np.zeros((3, 3, M), dtype=bool)  # sample row, sample column, candidate
 
-    # Nearer agents' boxes, padded per frame to the most occluders in any frame.
-    occ_flat = np.flatnonzero(occluders)
-    if len(occ_flat):
-        occ_t, occ_a = np.divmod(occ_flat, N)
-        counts = np.bincount(occ_t, minlength=T)
-        width = counts.max()
-        slot = np.arange(len(occ_t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        obox = np.full((4, width, T), np.nan)
-        odepth = np.full((width, T), np.inf)
-        oid = np.full((width, T), -1)
-        obox[:, slot, occ_t] = box2d.reshape(-1, 4).take(occ_flat, axis=0).T
-        odepth[slot, occ_t] = depth.reshape(-1).take(occ_flat)
-        oid[slot, occ_t] = occ_a
-        ob = obox[:, :, ti]  # (4, W, M)
-        nearer = (odepth[:, ti] < d) & (oid[:, ti] != ai)  # (W, M)
-        with np.errstate(invalid="ignore"):
-            in_u = (su[:, None] >= ob[0]) & (su[:, None] <= ob[2])  # (3, W, M)
-            in_v = (sv[:, None] >= ob[1]) & (sv[:, None] <= ob[3]) & nearer
-        hidden |= (in_v[:, None] & in_u[None]).any(axis=2)
+    # Nearer agents' boxes: the pairs that may hide a sample, then each sample's test.
+    m, ob, _ = nearer_pairs(flat, sv, box2d, depth, occluders)
+    keep = (ob[0] <= su[2, m]) & (ob[2] >= su[0, m])  # columns: the same, exactly
+    m, ob = m[keep], ob[:, keep]
+    s_u, s_v = su[:, m], sv[:, m]
+    in_u = (s_u >= ob[0]) & (s_u <= ob[2])  # (3, P)
+    in_v = (s_v >= ob[1]) & (s_v <= ob[3])
+    mark_hidden(hidden, in_u, in_v, m)
 
     if buildings is not None and buildings.tree is not None:
         # One ray per sample column, at the box's middle row and the agent's depth: the
