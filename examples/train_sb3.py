@@ -18,7 +18,7 @@ its own reward, not the next 30 windows', which no action can change), rewards s
 unit variance for training only (``VecNormalize``; the printed means are the env's), and a
 smaller initial action noise (``log_std_init=-1``: std 0.37 of the action's [-1, 1]) than
 SB3's 1, whose clipped draws mostly land far off. Torch runs one thread: for networks this
-small more threads only contend (60x slower here on a loaded 2-core machine).
+small more threads only contend (about 30x slower here on a loaded 2-core machine).
 """
 
 from __future__ import annotations
