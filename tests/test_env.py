@@ -352,12 +352,18 @@ def test_sync_vector_replay_and_async_vector_live(dataset, cache):
 
 
 def test_sb3_ppo_learns_a_few_steps(dataset):
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    config = replay(dataset, flat_obs=True, t_obs=10, t_pred=10, max_out_of_sight=2)
-    model = PPO("MultiInputPolicy", DummyVecEnv([_make("OST-Urban-v0", config)] * 2), n_steps=64)
-    model.learn(total_timesteps=256)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a small net: more threads only contend on a loaded machine
+    try:
+        config = replay(dataset, flat_obs=True, t_obs=10, t_pred=10, max_out_of_sight=2)
+        envs = DummyVecEnv([_make("OST-Urban-v0", config)] * 2)
+        PPO("MultiInputPolicy", envs, n_steps=64).learn(total_timesteps=256)
+    finally:
+        torch.set_num_threads(threads)
 
 
 @pytest.mark.slow
