@@ -114,10 +114,16 @@ def main(argv: list[str] | None = None) -> int:
         help="random: a camera mount drawn per clip (RANDOM_CAMERAS); fixed: one mount",
     )  # fmt: skip
     p.add_argument("--seeds", type=int, default=1, help="training seeds per model (mean, spread)")
+    p.add_argument(
+        "--threads", type=int, default=1,
+        help="torch threads (1: these small models train as fast, and far faster when "
+        "other work shares the cores)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
     args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
     if args.train_seed == args.test_seed:
         print("error: --test-seed must differ from --train-seed", file=sys.stderr)
         return 2
@@ -139,7 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.seeds):
             run = args.work / "runs" / f"{name}-{cfg['t_obs']}-{cfg['epochs']}{cams}-seed{seed}"
             t = time.perf_counter()
-            code = train_main([
+            done = (run / "last.pt").is_file() and checkpoint.read(run / "last.pt").get(
+                "epoch"
+            ) == cfg["epochs"]  # trained already (same data, epochs and seed): reuse it
+            code = 0 if done else train_main([
                 "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
                 "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
                 "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),

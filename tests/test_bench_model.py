@@ -1,0 +1,24 @@
+"""bench/bench_model.py's verdicts on the issue's goals, from SUMs worked out by hand."""
+
+from __future__ import annotations
+
+from bench.bench_model import goals
+
+
+def test_goal_lines_compare_mean_sums_as_the_issue_states():
+    sums = {
+        "ost": 70.0, "kalman-transformer": 100.0, "rnn": 90.0, "lstm": 60.0,
+        "ost-no-sde": 80.0, "ost-no-mpe": 65.0, "ost-oracle": 75.0,
+    }  # fmt: skip
+    lines = goals(sums)
+    assert lines[0] == "OST SUM vs Kalman + Transformer: +30 % lower (goal >= 25 %)"
+    assert lines[1] == "OST below every vanilla baseline: no: lstm"
+    assert lines[2] == "each ablation costs accuracy: no: ost-no-mpe"
+    assert lines[3] == "the oracle camera bounds OST from below: no"
+    sums.update({"lstm": 95.0, "ost-no-mpe": 71.0, "ost-oracle": 69.0})
+    assert goals(sums)[1:] == [
+        "OST below every vanilla baseline: yes",
+        "each ablation costs accuracy: yes",
+        "the oracle camera bounds OST from below: yes",
+    ]
+    assert goals({"lstm": 1.0}) == []
