@@ -13,8 +13,8 @@ computes the same window statistics from that pickle as from a real one given wi
 * box heights in pixels (10/50/90 %), and for JRDB by range from the robot (its centres
   are in the robot frame); the camera height that JRDB's boxes imply, ``(v_bottom - cy) *
   range / fv`` on the 3760 x 480 panorama (``simgen.panorama``; median over boxes beyond 3 m);
-* the positioning error, ``|gps - pos|`` (median and 95 %), on the sim only (real data has no
-  ground truth).
+* the positioning error, ``|gps - pos|`` and (``jrdb``: the exported centres) ``|lidar -
+  pos|`` (median and 95 %), on the sim only (real data has no ground truth).
 
 With ``--parts speed``, the generator's time per preset against raw libsumo stepping of
 the same simulations (``bench/bench_generate.py``'s method: same seeds and frames, fastest
@@ -116,10 +116,15 @@ def window_stats(kind: str, boxes: list[np.ndarray], pos: list[np.ndarray]) -> d
     return row
 
 
-def gps_error(ds: Path) -> str:
-    t = pq.read_table(ds / "tracks", columns=["x", "y", "gps_x", "gps_y", "agent_type"]).to_pydict()
-    e = np.hypot(np.subtract(t["gps_x"], t["x"]), np.subtract(t["gps_y"], t["y"]))
-    return f"{np.median(e):.2f} / {np.percentile(e, 95):.2f}"
+def gps_error(ds: Path, name: str = "gps") -> str:
+    """Median / 95 % of ``|NAME - pos|`` over the stored rows (``gps``, or ``lidar``: the
+    second device of ``--preset jrdb``); "-" where the dataset has no such columns."""
+    tracks = pq.read_table(ds / "tracks")
+    if f"{name}_x" not in tracks.column_names:
+        return "-"
+    t = tracks.select(["x", "y", f"{name}_x", f"{name}_y"]).to_pydict()
+    e = np.hypot(np.subtract(t[f"{name}_x"], t["x"]), np.subtract(t[f"{name}_y"], t["y"]))
+    return f"{np.nanmedian(e):.2f} / {np.nanpercentile(e, 95):.2f}"
 
 
 def sim_stats(preset: str, n: int, per_sim: int, a, tmp: Path) -> dict[str, str]:
@@ -146,6 +151,7 @@ def sim_stats(preset: str, n: int, per_sim: int, a, tmp: Path) -> dict[str, str]
         return {"windows": "0"}
     row = window_stats(kind, *read_layout(kind, out))
     row["gps error m 50/95 %"] = gps_error(ds)
+    row["lidar error m 50/95 %"] = gps_error(ds, "lidar")
     return row
 
 
@@ -243,7 +249,7 @@ def main() -> None:
             if kind not in FPS or not path:
                 raise SystemExit(f"--real {spec!r}: expected vifi:PATH or jrdb:PATH")
             row = window_stats(kind, *read_layout(kind, Path(path)))
-            row["gps error m 50/95 %"] = "n/a (no truth)"
+            row["gps error m 50/95 %"] = row["lidar error m 50/95 %"] = "n/a (no truth)"
             rows[f"real {kind}"] = row
         print(
             f"windows of {a.t_obs} + {a.t_pred} frames in the real layouts (sim: --n {a.n}, seed {a.seed})"

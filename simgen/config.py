@@ -313,7 +313,8 @@ SCENARIO_PRESETS: dict[str, dict[str, Any]] = {
     # 1 m/s) on the sidewalks and crossings of a campus-like grid of 60 m blocks among dense
     # pedestrians, with a ring of five 752 x 480 cameras (camera 0 looks ahead: the contract
     # columns) and a 3760 x 480 cylindrical panorama at 1.2 m (our assumption; see
-    # JRDB_MOUNT), 15 Hz; positions are lidar-like box centres (``lidar`` noise).
+    # JRDB_MOUNT), 15 Hz; phones' GPS (pedestrians, as the urban default) in ``gps`` and
+    # lidar-like box centres (the ``lidar`` device, JRDB's 3D centres) in ``lidar_*``.
     "jrdb": {
         "frames": 300,
         "fps": 15.0,
@@ -337,7 +338,7 @@ SCENARIO_PRESETS: dict[str, dict[str, Any]] = {
             "focus_ahead_min": 5.0,
             "focus_ahead_max": 30.0,
         },
-        "noise": {"by_type": dict.fromkeys(AGENT_TYPES, "lidar"), "default": "lidar"},
+        "noise": {"lidar": "lidar"},
     },
     # Sparse suburb: fewer agents, longer blocks.
     "sparse": {"map": {"spacing": 150.0}, "traffic": {"vehicle_rate": 0.2, "pedestrian_rate": 0.2}},

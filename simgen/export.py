@@ -71,11 +71,16 @@ def main(argv: list[str] | None = None) -> int:
             raise SimgenError(
                 f"{args.dataset} has no panorama; generate it with --preset jrdb, or pass --view camera"
             )
+
         # Windows cut from each scene seen through its panorama (in-sight = in the panorama),
         # with the masked protocol's draws of the window index (same seed and config).
-        windows = (
-            w for sc in ds for w in scene_windows(panorama_view(sc), "masked", cfg, args.seed)
-        )
+        def pano_windows():
+            for sc in ds:
+                memo.clear()
+                memo[sc.scene_id] = sc  # its stored lidar / low-rate columns, for export
+                yield from scene_windows(panorama_view(sc), "masked", cfg, args.seed)
+
+        windows = pano_windows()
         n = export(windows, args.format, args.out, args.agents, "robot", scene_of)
         print(f"wrote {n} windows to {args.out} ({args.format}, panorama pixels)")
         return 0

@@ -144,7 +144,7 @@ def test_reader_round_trips_the_extra_cameras(jrdb):
 def test_preset_configs():
     j = apply_preset(GeneratorConfig(), "jrdb").validate()
     assert (j.fps, j.frames, j.camera.mount.height, j.traffic.ego_kind) == (15.0, 300, 1.2, "robot")
-    assert j.noise.by_type["pedestrian"] == "lidar"
+    assert j.noise.by_type["pedestrian"] == "phone" and j.noise.lidar == "lidar"
     v = apply_preset(GeneratorConfig(), "vifi").validate()
     assert v.camera.intrinsics == "zed-hd720" and v.noise.imu == "phone" and v.fps == 10.0
     from simgen.camera import INTRINSICS_PRESETS
@@ -228,8 +228,8 @@ def test_jrdb_pkl_of_a_jrdb_dataset_is_in_panorama_pixels_and_the_robot_frame(jr
     assert len(seen) and (seen[:, 0] + seen[:, 2] > 752).any()  # wider than the front camera
     keys = {tuple(r) for r in np.round(stored[np.isfinite(stored).all(1)], 2)}
     assert all(tuple(r) in keys for r in np.round(seen, 2))
-    # every centre is a stored fix in the robot's frame at its frame: x ahead, y left
-    dx, dy = t["gps_x"] - fr["ego_x"], t["gps_y"] - fr["ego_y"]
+    # every centre is a stored lidar centre in the robot's frame at its frame: x ahead, y left
+    dx, dy = t["lidar_x"] - fr["ego_x"], t["lidar_y"] - fr["ego_y"]
     c, s = np.cos(fr["ego_yaw"]), np.sin(fr["ego_yaw"])
     robot = np.stack([c * dx + s * dy, -s * dx + c * dy], -1).astype(np.float32)
     keys = {tuple(r) for r in np.round(robot, 2)}

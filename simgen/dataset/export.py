@@ -13,7 +13,9 @@
   False holds the last valid one (the first valid one before any; 0 with none).
 * ``jrdb-pkl`` (JRDB's ``jrdb.pkl``): a tuple ``(boxes_2d, centres_3d)`` of window lists,
   ``[L, N, 4]`` boxes ``[left, top, width, height]`` pixels (-1 where not in sight) and
-  ``[L, N, 3]`` the noisy fix (x, y) and the exact height, metres about the camera.
+  ``[L, N, 3]`` the noisy centre (x, y) and the exact height, metres about the camera: the
+  stored ``lidar_{x,y}`` where the dataset has a lidar draw (``--preset jrdb``), else the
+  ``gps`` fix.
   Windows of a panorama (``simgen.panorama.panorama_view``, what ``python -m simgen.export``
   uses for datasets with one, as ``--preset jrdb`` makes) are in panorama pixels (3760 x
   480; a box across the seam has ``left + width > 3760``, as the panorama's columns say) and
@@ -56,18 +58,18 @@ def _hold(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
 
 
 def _stored(scene: Any, frames: np.ndarray, ids: np.ndarray) -> dict[str, np.ndarray]:
-    """The scene's stored low-rate fixes and IMU (where it has those extra columns) of agents
-    ``ids`` over ``frames``: ``nearest`` / ``interp`` (L, N, 2) m with ``*_valid`` (L, N), and
-    ``imu`` (L, N, 19) in :data:`OST_ORDER` with ``imu_valid``."""
+    """The scene's stored low-rate fixes, lidar centres and IMU (where it has those extra
+    columns) of agents ``ids`` over ``frames``: ``nearest`` / ``interp`` / ``lidar`` (L, N, 2)
+    m with ``*_valid`` (L, N), and ``imu`` (L, N, 19) in :data:`OST_ORDER` with ``imu_valid``."""
     ex = scene.extras
     col = {str(a): k for k, a in enumerate(scene.agent_id)}
     k = np.array([col[str(a)] for a in ids], dtype=np.intp)
     take = lambda name: ex[name][frames][:, k]  # noqa: E731
     out = {}
-    for variant in ("nearest", "interp"):
-        if f"gps_{variant}_x" in ex:
-            out[variant] = np.stack([take(f"gps_{variant}_x"), take(f"gps_{variant}_y")], -1)
-            out[f"{variant}_valid"] = take(f"gps_{variant}_valid").astype(bool)
+    for variant, col in (("nearest", "gps_nearest"), ("interp", "gps_interp"), ("lidar", "lidar")):
+        if f"{col}_x" in ex:
+            out[variant] = np.stack([take(f"{col}_x"), take(f"{col}_y")], -1)
+            out[f"{variant}_valid"] = take(f"{col}_valid").astype(bool)
     if all(c in ex for c in IMU_COLUMNS):
         out["imu"] = np.stack([take(IMU_COLUMNS[i]) for i in OST_ORDER], -1)
         ok = np.isfinite(out["imu"]).all(-1)
@@ -122,11 +124,13 @@ def _window_arrays(
     }
     if scene is not None:
         st = _stored(scene, w.frames, ids[order])
-        for variant in ("nearest", "interp"):
+        for variant in ("nearest", "interp", "lidar"):
             if variant in st:
                 out[variant] = local(st[variant], st[f"{variant}_valid"]).astype(np.float32)
         if "imu" in st:
             out["imu"] = _hold(st["imu"], st["imu_valid"]).astype(np.float32)
+        if "lidar" in out:  # JRDB's 3D centres are lidar boxes: the stored lidar_* draw
+            out["centre"] = np.concatenate([out["lidar"], z.astype(np.float32)], -1)
     return out
 
 
@@ -141,7 +145,8 @@ def export(
     """Write ``windows`` (:class:`~simgen.window_cut.Window`, masked protocol) to ``out`` in
     layout ``fmt``, positions in ``frame`` (world or robot, see :func:`_window_arrays`);
     ``scene_of(scene_id)`` gives a window's :class:`~simgen.scene.Scene`, whose stored
-    low-rate fixes and IMU ``ost-pkl`` writes (None: the ``gps`` fix and zeros). Returns the
+    low-rate fixes and IMU ``ost-pkl`` writes and whose lidar centres ``jrdb-pkl`` writes
+    (None: the ``gps`` fix, and zeros for the IMU). Returns the
     number written. (The window index is the caller's, so that this package does not
     import it: :mod:`simgen.export` builds it.)"""
     if fmt not in FORMATS:
@@ -150,7 +155,7 @@ def export(
         raise SimgenError(f"--agents must be >= 0, got {agents}")
     rows = []
     for w in windows:
-        scene = scene_of(w.scene_id) if scene_of is not None and fmt == "ost-pkl" else None
+        scene = scene_of(w.scene_id) if scene_of is not None else None
         arrs = _window_arrays(w, agents, frame, scene)
         if arrs is not None:
             rows.append((w, arrs))

@@ -2,7 +2,8 @@
 
 Seeding: each agent type draws from ``default_rng([seed, stream(type)])`` and each model of
 the device from its own child stream, so adding agents of one type or appending a model
-never changes the other draws. Units: metres, seconds.
+never changes the other draws; the IMU draws from ``[seed, IMU_STREAM]`` and a second
+device (``NoiseConfig.lidar``) from ``[seed, LIDAR_STREAM, stream(type)]``. Units: metres, seconds.
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import numpy as np
 
 from simgen.errors import SimgenError
 from simgen.noise.config import NoiseConfig
+from simgen.noise.devices import device
 from simgen.noise.imu import IMU_COLUMNS, IMU_STREAM, ImuConfig, synth_imu
 from simgen.noise.models import NoiseContext
+
+LIDAR_STREAM = 0x4C49444152  # the lidar device's streams: [seed, LIDAR_STREAM, type stream]
 
 
 @dataclass
@@ -97,6 +101,15 @@ def draw_noise(
         for k, c in enumerate(IMU_COLUMNS):
             extras[c] = imu[..., k]
         extras["imu_valid"] = imu_valid
+    if config.lidar is not None:  # a second device for every agent, on its own streams
+        dev = device(config.lidar)
+        for name in sorted(set(np.asarray(agent_type).tolist())):
+            idx = _columns(np.flatnonzero(agent_type == name))
+            rng = np.random.default_rng([seed, LIDAR_STREAM, type_stream(name)])
+            ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
+            d = dev.draw(ctx, rng)
+            extras["lidar_x"][:, idx], extras["lidar_y"][:, idx] = d.gps[..., 0], d.gps[..., 1]
+            extras["lidar_valid"][:, idx] = d.valid & present[:, idx]
     gps[~present] = np.nan
     for name, k in cols:
         if k != "bool":

@@ -167,7 +167,10 @@ class SweepSetting:
                     continue
                 for channel, unit in IMU_SCALES.items():
                     imu[channel] = imu[channel] + injected_models(t, self.strength, unit, 3)
-        return NoiseConfig(by_type=by_type, default=default, imu=imu, sweep=self.record())
+        # a second device (lidar) is kept as it is: the sweep perturbs the GPS and the IMU
+        return NoiseConfig(
+            by_type=by_type, default=default, imu=imu, sweep=self.record(), lidar=base.lidar
+        )
 
     def record(self) -> dict[str, Any]:
         """The setting as JSON (kept in the noise config's ``sweep`` key)."""
