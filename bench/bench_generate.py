@@ -21,6 +21,12 @@ Usage::
     python bench/bench_generate.py --skip-full     # only the ratio and memory parts
     python bench/bench_generate.py --parts ratio   # only the ratio
     python bench/bench_generate.py --parts phases  # where the generator's time goes
+    python bench/bench_generate.py --parts ratio highway  # both backends' ratios in one run
+
+4. highway (only when asked, ``--parts highway``): the highway-env backend's scenes/s on each
+   map of ``--highway-maps`` and its ratio to raw highway-env stepping of the same traffic
+   (the same episodes reset with the same seeds, the ego and the traffic's entries and exits
+   as the backend keeps them, every vehicle's position read; no walkers, no labels). Goal <= 1.5.
 """
 
 from __future__ import annotations
@@ -87,19 +93,21 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
     return Run(start, scenes)
 
 
-def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> Run:
+def generator(
+    cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path, backend_cls: type = SumoBackend
+) -> Run:
     """The generator on the chunk: start-up, each scene (simulate and label) and the shard
     write, timed apart; the warm-up is excluded as in :func:`raw_stepping`."""
     info, buildings = open_map(map_dir)
     marks: list[float] = []
-    original = SumoBackend.warm_up
+    original = backend_cls.warm_up
 
     def timed_warm_up(self, seconds):
         marks.append(time.perf_counter())
         original(self, seconds)
         marks.append(time.perf_counter())
 
-    SumoBackend.warm_up = timed_warm_up
+    backend_cls.warm_up = timed_warm_up
     try:
         t0 = time.perf_counter()
         scenes = run_chunk(
@@ -109,7 +117,7 @@ def generator(cfg: GeneratorConfig, chunk: int, map_dir: Path, out: Path) -> Run
         write_shard(out, chunk, scenes)
         rest = time.perf_counter() - t_end
     finally:
-        SumoBackend.warm_up = original
+        backend_cls.warm_up = original
     start = (marks[0] - t0) + (t_end - marks[-1])  # up to the warm-up, and closing
     return Run(start, list(np.diff(marks[1:])), rest)
 
@@ -285,6 +293,74 @@ def phases_part(per_sim: int, repeats: int) -> None:
         print(f"  {label:48s} {1000 * best.get(label, 0.0) / per_sim:7.2f}")
 
 
+def highway_raw(cfg: GeneratorConfig, chunk: int) -> Run:
+    """Raw highway-env stepping of the chunk's episodes: the backend's own start-up and
+    episodes (same seeds, the ego and the entry/exit upkeep of its traffic), each frame
+    ``road.act(); road.step(dt)`` and every vehicle's position, but no walkers or labels."""
+    t0 = time.perf_counter()
+    backend = make_backend(cfg, chunk, Path())
+    backend.start()
+    backend.walkers = None  # new_episode then places none
+    start = time.perf_counter() - t0
+    scenes = []
+    try:
+        for _ in cfg.chunk_scenes(chunk):
+            t = time.perf_counter()
+            backend.new_episode()
+            road, dt = backend.env.road, backend.dt
+            for _ in range(cfg.frames):
+                road.act()
+                road.step(dt)
+                backend._traffic()
+                for v in road.vehicles:
+                    v.position.tolist()
+            scenes.append(time.perf_counter() - t)
+    finally:
+        t = time.perf_counter()
+        backend.close()
+        start += time.perf_counter() - t
+    return Run(start, scenes)
+
+
+def highway_part(maps: list[str], n: int, per_sim: int, frames: int, repeats: int) -> None:
+    """The highway backend against raw highway-env stepping, per map (as :func:`ratio_part`)."""
+    from simgen.backends.highway import HighwayBackend
+    from simgen.config import MapConfig
+
+    print(
+        f"[highway] {n} scenes x {frames} frames per map in simulations of {per_sim}, one "
+        f"process, fastest of {repeats} runs per scene (start-up and recorded frames)"
+    )
+    print(
+        f"  {'map':13} {'raw scenes/s':>12} {'generator scenes/s':>19} {'ratio':>6}  (goal <= 1.5)"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        for kind in maps:
+            cfg = GeneratorConfig(
+                n=n, frames=frames, scenes_per_sim=per_sim, backend="highway",
+                map=MapConfig(kind=kind),
+            ).validate()  # fmt: skip
+            map_dir = make_map(cfg, Path(tmp))
+            generator(cfg, 0, map_dir, Path(tmp) / f"warm-{kind}", HighwayBackend)  # not timed
+            raws: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
+            gens: list[list[Run]] = [[] for _ in range(cfg.n_chunks)]
+            for rep in range(repeats):
+                for chunk in range(cfg.n_chunks):
+                    out = Path(tmp) / f"{kind}{rep}"
+                    raw_first = (chunk + rep) % 2 == 0
+                    if raw_first:
+                        raws[chunk].append(highway_raw(cfg, chunk))
+                    gens[chunk].append(generator(cfg, chunk, map_dir, out, HighwayBackend))
+                    if not raw_first:
+                        raws[chunk].append(highway_raw(cfg, chunk))
+            raw = sum(_fastest(r) for r in raws)
+            gen = sum(_fastest(g) for g in gens)
+            ratio = statistics.median(
+                _fastest(g) / _fastest(r) for g, r in zip(gens, raws, strict=True)
+            )
+            print(f"  {kind:13} {n / raw:12.2f} {n / gen:19.2f} {ratio:6.2f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -309,9 +385,22 @@ def main() -> None:
     p.add_argument(
         "--parts",
         nargs="+",
-        choices=("ratio", "full", "memory", "phases"),
+        choices=("ratio", "full", "memory", "phases", "highway"),
         default=["ratio", "full", "memory"],
-        help="which parts to run (default: ratio, full, memory; phases: where the time goes)",
+        help="which parts to run (default: ratio, full, memory; phases: where the time goes; "
+        "highway: the highway-env backend against raw highway-env stepping)",
+    )
+    p.add_argument(
+        "--highway-maps",
+        nargs="+",
+        default=["highway", "merge", "roundabout", "intersection"],
+        help="maps of the highway part (default all four)",
+    )
+    p.add_argument(
+        "--highway-n", type=int, default=4, help="scenes per map in the highway part (default 4)"
+    )
+    p.add_argument(
+        "--highway-frames", type=int, default=200, help="frames a scene there (default 200)"
     )
     a = p.parse_args()
     if "ratio" in a.parts:
@@ -322,6 +411,8 @@ def main() -> None:
         phases_part(a.per_sim, a.repeats)
     if "memory" in a.parts:
         memory_part(a.memory_n)
+    if "highway" in a.parts:
+        highway_part(a.highway_maps, a.highway_n, 2, a.highway_frames, a.repeats)
 
 
 if __name__ == "__main__":

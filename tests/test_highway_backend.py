@@ -291,3 +291,22 @@ def test_a_walker_pushed_by_a_vehicle_stays_inside_its_sidewalk():
     lim = p.sidewalk_half - p.radius
     assert max(ys) > 0.9 * lim  # pushed to the edge ...
     assert max(np.abs(ys)) <= lim + 1e-12  # ... and no farther
+
+
+@pytest.mark.slow
+def test_bench_highway_part_prints_scenes_per_second_and_their_ratio():
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "bench/bench_generate.py", "--parts", "highway", "--highway-maps",
+         "merge", "--highway-n", "2", "--highway-frames", "30", "--repeats", "1"],
+        cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    raw, gen, ratio = map(
+        float, re.search(r"^  merge\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)$", proc.stdout, re.M).groups()
+    )
+    assert raw > 0 and gen > 0
+    # one simulation of 2 scenes: the ratio is the two sides' times, so their rates' ratio
+    assert ratio == pytest.approx(raw / gen, rel=0.02, abs=0.01)

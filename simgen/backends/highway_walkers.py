@@ -51,7 +51,7 @@ def social_force(
     pos: np.ndarray, vel: np.ndarray, desired: np.ndarray, vehicles: np.ndarray, p: SocialForce
 ) -> np.ndarray:
     """Accelerations (P, 2) m/s^2 of walkers at ``pos`` (P, 2) with velocities ``vel`` (P, 2)
-    that want to move at ``desired`` (P, 2) m/s, among ``vehicles`` (V, 5): x, y, heading,
+    that want to move at ``desired`` (P, 2) m/s, among ``vehicles`` (V, 5+): x, y, heading,
     length, width of each footprint."""
     acc = (desired - vel) / p.tau
     P = len(pos)
@@ -75,7 +75,7 @@ def social_force(
 
 
 def box_offsets(pos: np.ndarray, vehicles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For points ``pos`` (P, 2) and footprints ``vehicles`` (V, 5): the vector (P, V, 2) from
+    """For points ``pos`` (P, 2) and footprints ``vehicles`` (V, 5+): the vector (P, V, 2) from
     each footprint's nearest point to each point (zero inside), and whether it is inside."""
     c, h = vehicles[:, :2], vehicles[:, 2]
     half = vehicles[:, 3:5] / 2
@@ -248,10 +248,14 @@ class Walkers:
             a = np.array([pa.points[s] for pa, s in zip(self.paths, self.seg, strict=True)])
             b = np.array([pa.points[s + 1] for pa, s in zip(self.paths, self.seg, strict=True)])
             desired = _unit(b - self.pos) * self.v0[:, None]
+            safe: dict[tuple[float, ...], bool] = {}  # by crossing and way: asked once a step
             for i in range(P):  # walkers at a kerb wait for a gap in the traffic
                 pa = self.paths[i]
                 if self.seg[i] == pa.cross_seg and not self.crossing[i]:
-                    if self.safe_to_cross(a[i], b[i], vehicles):
+                    key = (*a[i], *b[i])
+                    if key not in safe:
+                        safe[key] = self.safe_to_cross(a[i], b[i], vehicles)
+                    if safe[key]:
                         self.crossing[i] = True
                     else:
                         desired[i] = 0.0
@@ -300,9 +304,12 @@ class Walkers:
     def safe_to_cross(self, c0: np.ndarray, c1: np.ndarray, vehicles: np.ndarray) -> bool:
         """No vehicle footprint within :attr:`SocialForce.clear` m of the crossing c0-c1, and
         none heading for it that would reach it within :attr:`SocialForce.gap` s."""
+        mid = (c0 + c1) / 2
+        reach = np.linalg.norm(c1 - c0) / 2 + self.p.clear + self.p.gap * 40.0  # 40 m/s at most
+        vehicles = vehicles[np.linalg.norm(vehicles[:, :2] - mid, axis=1) < reach]
         if len(vehicles) == 0:
             return True
-        pts = c0 + np.linspace(0, 1, 12)[:, None] * (c1 - c0)
+        pts = c0 + np.linspace(0, 1, 8)[:, None] * (c1 - c0)
         rel, _ = box_offsets(pts, vehicles)
         gap = np.linalg.norm(rel, axis=2).min(axis=0)  # (V,) m from the crossing
         if (gap < self.p.clear).any():
