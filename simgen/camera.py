@@ -207,9 +207,14 @@ def project_box_rows(
     axes[2] = (0.5 * size[:, 1]) * (c * Q[1] - s * Q[0])  # half-width, to the left
     axes[3] = size[:, 2] * Q[2]  # height
     # corners[k] = sum_j _CORNER_SIGNS[k, j] * axes[j], summed in j order as a matrix product
-    # does, written out: BLAS threads for an 8 x 4 product cost more than they save.
-    S = _CORNER_SIGNS[:, :, None, None]  # (8, 4, 1, 1)
-    corners = ((axes[0] * S[:, 0] + axes[1] * S[:, 1]) + axes[2] * S[:, 2]) + axes[3] * S[:, 3]
+    # does, written out (BLAS threads for an 8 x 4 product cost more than they save): with
+    # signs +-1 a product is exact, so a + (-1) b is a - b, and the ground corners' 0 * axes[3]
+    # is kept as it is, so even a signed zero comes out as the product's.
+    a0, a1, a2, a3 = axes
+    plus, minus = a0 + a1, a0 - a1
+    ground = (plus + a2, plus - a2, minus - a2, minus + a2)  # the order of _GROUND_SIGNS
+    zero = a3 * 0.0
+    corners = np.stack([g + zero for g in ground] + [g + a3 for g in ground])  # (8, 3, M)
     depth = axes[0, 2].copy()
     ahead = depth > 0
     center2d = (axes[0, :2] / np.where(ahead, depth, 1.0)).T
