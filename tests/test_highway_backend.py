@@ -310,3 +310,19 @@ def test_bench_highway_part_prints_scenes_per_second_and_their_ratio():
     assert raw > 0 and gen > 0
     # one simulation of 2 scenes: the ratio is the two sides' times, so their rates' ratio
     assert ratio == pytest.approx(raw / gen, rel=0.02, abs=0.01)
+
+
+def test_an_episode_does_not_depend_on_the_maps_run_before_it_in_the_process():
+    from simgen.backends.highway import HighwayBackend
+
+    def clip(kind: str) -> np.ndarray:
+        b = HighwayBackend(kind, 0.1, 3, vehicle_rate=0.15, pedestrians=5)
+        b.start()
+        try:
+            return b.record(40).xy
+        finally:
+            b.close()
+
+    first = clip("highway")
+    clip("intersection")  # its reset changes highway-env's IDM class parameters
+    np.testing.assert_array_equal(clip("highway"), first)

@@ -108,6 +108,7 @@ class HighwayBackend:
         from highway_env.vehicle.behavior import IDMVehicle
 
         env = self.env
+        _restore_idm_defaults()
         env.reset(seed=int(self.rng.integers(2**31)))
         net = env.road.network
         self.exits = extend_dead_ends(net)
@@ -273,6 +274,22 @@ class HighwayBackend:
             heading=np.concatenate(hs),
             ego=ego,
         )
+
+
+_IDM_FIELDS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+_idm_defaults: dict[str, float] = {}
+
+
+def _restore_idm_defaults() -> None:
+    """intersection-v0's reset sets IDM parameters on highway-env's IDMVehicle class for the
+    whole process; put back the values seen first, so that an episode does not depend on
+    which maps ran before it in the same process."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    if not _idm_defaults:
+        _idm_defaults.update({k: getattr(IDMVehicle, k) for k in _IDM_FIELDS})
+    for k, v in _idm_defaults.items():
+        setattr(IDMVehicle, k, v)
 
 
 def _class(path: str):
