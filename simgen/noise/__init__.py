@@ -9,13 +9,14 @@ A noise model never touches the exact track. Modules, in import order:
 * :mod:`~simgen.noise.presets`  - named realistic devices (phone, vehicle GNSS, RTK, lidar);
 * :mod:`~simgen.noise.devices`  - a device: models summed, masked and resampled;
 * :mod:`~simgen.noise.imu`      - the synthetic 19-channel IMU;
-* :mod:`~simgen.noise.config`   - :class:`NoiseConfig`, one device per agent type;
+* :mod:`~simgen.noise.config`   - :class:`NoiseConfig`, one device per agent type (and an
+  optional second device for every agent, ``lidar``);
 * :mod:`~simgen.noise.settings` - the paper's robustness sweep as configuration;
 * :mod:`~simgen.noise.spec`     - ``--noise`` text to a config;
 * :mod:`~simgen.noise.draw`     - drawing a scene's noise.
 """
 
-from simgen.noise.config import LOW_RATE_COLUMNS, NoiseConfig, is_noise_column
+from simgen.noise.config import LIDAR_COLUMNS, LOW_RATE_COLUMNS, NoiseConfig, is_noise_column
 from simgen.noise.devices import DeviceDraw, GpsNoise, device, resample_fixes, resolve_device
 from simgen.noise.draw import NoiseDraw, draw_noise, type_stream
 from simgen.noise.models import NoiseContext, NoiseModel
@@ -26,6 +27,7 @@ from simgen.noise.spec import parse_noise_spec
 
 __all__ = [
     "DEFAULT_BY_TYPE",
+    "LIDAR_COLUMNS",
     "LOW_RATE_COLUMNS",
     "NOISE_TYPES",
     "PRESETS",

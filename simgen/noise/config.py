@@ -1,4 +1,5 @@
-"""A whole scene's noise setup: one device per agent type, a fallback, an optional IMU.
+"""A whole scene's noise setup: one device per agent type, a fallback, an optional IMU and an
+optional second device for every agent (``lidar``, stored as the ``lidar_*`` columns).
 
 What ``gps - pos`` means:
 
