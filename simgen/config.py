@@ -205,6 +205,11 @@ class GeneratorConfig:
             "the highway backend has an ego car camera only; use --camera ego",
         )
         need(
+            self.backend != "highway" or float(self.fps).is_integer(),
+            f"the highway backend needs a whole-number --fps (highway-env's simulation "
+            f"frequency), got {self.fps}",
+        )
+        need(
             c.intrinsics in INTRINSICS_PRESETS,
             f"unknown intrinsics {c.intrinsics!r}; use one of: {', '.join(INTRINSICS_PRESETS)}",
         )

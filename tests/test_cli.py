@@ -261,6 +261,10 @@ def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, t
             ["--backend", "highway", "--camera", "static"],
             r"the highway backend has an ego car camera only; use --camera ego",
         ),
+        (
+            ["--backend", "highway", "--fps", "12.5"],
+            r"the highway backend needs a whole-number --fps",
+        ),
         (["--preset", "moon"], r"unknown preset 'moon'; use one of: urban"),
         (["--map", "moon"], r"unknown map 'moon'; use one of: grid"),
         (["--camera", "drone"], r"unknown camera mode 'drone'; use ego or static"),

@@ -27,6 +27,7 @@ ARRIVE = 0.6  # m: a waypoint this close is reached
 SPAWN_RING = (30.0, 90.0)  # m from the ego where new walkers start (the camera looks that far)
 DROP_BEYOND = 150.0  # m from the ego: walkers farther away are removed
 CROSS_SHARE = 0.5  # of new walkers take a crossing where one is near
+LOOK_EVERY = 3  # steps between a waiting walker's looks at the traffic (0.3 s at 10 fps)
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,7 @@ class Walkers:
     def __init__(self, ways: Walkways, rng: np.random.Generator, target: int, p: SocialForce):
         self.ways, self.rng, self.target, self.p = ways, rng, int(target), p
         self._count = 0
+        self._steps = 0
         self.clear()
 
     def clear(self) -> None:
@@ -204,6 +206,27 @@ class Walkers:
         self.v0 = np.zeros(0)
         self.seg = np.zeros(0, dtype=np.int64)
         self.crossing = np.zeros(0, dtype=bool)
+        # each walker's current segment a -> b, its band's half-width, its path's crossing
+        # segment (-1: none) and number of segments, kept as arrays for the step
+        self.a = np.zeros((0, 2))
+        self.b = np.zeros((0, 2))
+        self.half = np.zeros(0)
+        self.cross_seg = np.zeros(0, dtype=np.int64)
+        self.n_seg = np.zeros(0, dtype=np.int64)
+
+    _ARRAYS = (
+        "pos",
+        "vel",
+        "heading",
+        "v0",
+        "seg",
+        "crossing",
+        "a",
+        "b",
+        "half",
+        "cross_seg",
+        "n_seg",
+    )
 
     def populate(self, ego_xy: np.ndarray) -> None:
         """Start a clip: ``target`` walkers anywhere within the spawn ring's outer radius."""
@@ -231,12 +254,17 @@ class Walkers:
         self.v0 = np.append(self.v0, v0)
         self.seg = np.append(self.seg, 0)
         self.crossing = np.append(self.crossing, False)
+        self.a = np.vstack([self.a, start])
+        self.b = np.vstack([self.b, path.points[1]])
+        self.half = np.append(self.half, path.half[0])
+        self.cross_seg = np.append(self.cross_seg, path.cross_seg)
+        self.n_seg = np.append(self.n_seg, len(path.half))
 
     def _keep(self, mask: np.ndarray) -> None:
         idx = np.flatnonzero(mask)
         self.ids = [self.ids[i] for i in idx]
         self.paths = [self.paths[i] for i in idx]
-        for name in ("pos", "vel", "heading", "v0", "seg", "crossing"):
+        for name in self._ARRAYS:
             setattr(self, name, getattr(self, name)[idx])
 
     def step(self, dt: float, ego_xy: np.ndarray, vehicles: np.ndarray) -> None:
@@ -244,21 +272,21 @@ class Walkers:
         width; world frame), drop those done or far from the ego, and add one if short."""
         p = self.p
         P = len(self.ids)
+        self._steps += 1
         if P:
-            a = np.array([pa.points[s] for pa, s in zip(self.paths, self.seg, strict=True)])
-            b = np.array([pa.points[s + 1] for pa, s in zip(self.paths, self.seg, strict=True)])
+            a, b = self.a, self.b
             desired = _unit(b - self.pos) * self.v0[:, None]
             safe: dict[tuple[float, ...], bool] = {}  # by crossing and way: asked once a step
-            for i in range(P):  # walkers at a kerb wait for a gap in the traffic
-                pa = self.paths[i]
-                if self.seg[i] == pa.cross_seg and not self.crossing[i]:
-                    key = (*a[i], *b[i])
-                    if key not in safe:
-                        safe[key] = self.safe_to_cross(a[i], b[i], vehicles)
-                    if safe[key]:
-                        self.crossing[i] = True
-                    else:
-                        desired[i] = 0.0
+            # walkers at a kerb wait for a gap in the traffic
+            look = self._steps % LOOK_EVERY == 0  # walkers look at the traffic every 0.3 s
+            for i in np.flatnonzero((self.seg == self.cross_seg) & ~self.crossing):
+                key = (*a[i], *b[i])
+                if key not in safe:
+                    safe[key] = look and self.safe_to_cross(a[i], b[i], vehicles)
+                if safe[key]:
+                    self.crossing[i] = True
+                else:
+                    desired[i] = 0.0
             acc = social_force(self.pos, self.vel, desired, vehicles, p)
             vel = self.vel + acc * dt
             speed = np.linalg.norm(vel, axis=1, keepdims=True)
@@ -269,10 +297,7 @@ class Walkers:
             self.heading = np.where(moving, np.arctan2(vel[:, 1], vel[:, 0]), self.heading)
             self._advance(a, b)
         far = np.linalg.norm(self.pos - ego_xy, axis=1) > DROP_BEYOND if P else np.zeros(0, bool)
-        done = np.array(
-            [s >= len(pa.points) - 1 for pa, s in zip(self.paths, self.seg, strict=True)],
-            dtype=bool,
-        )
+        done = self.seg >= self.n_seg
         if P and (far | done).any():
             self._keep(~(far | done))
         if len(self.ids) < self.target:
@@ -286,8 +311,7 @@ class Walkers:
         n = np.stack([-u[:, 1], u[:, 0]], axis=1)
         d = pos - a
         t = np.clip((d * u).sum(1), 0.0, L)
-        half = np.array([pa.half[s] for pa, s in zip(self.paths, self.seg, strict=True)])
-        lim = np.maximum(half - self.p.radius, 0.0)
+        lim = np.maximum(self.half - self.p.radius, 0.0)
         lat = np.clip((d * n).sum(1), -lim, lim)
         return a + t[:, None] * u + lat[:, None] * n
 
@@ -297,9 +321,12 @@ class Walkers:
         along = ((self.pos - a) * u).sum(1) / np.maximum(L, 1e-9)
         reached = (np.linalg.norm(self.pos - b, axis=1) < ARRIVE) | (along >= L - ARRIVE)
         for i in np.flatnonzero(reached):
-            if self.seg[i] == self.paths[i].cross_seg:
+            pa = self.paths[i]
+            if self.seg[i] == pa.cross_seg:
                 self.crossing[i] = False  # over: back on the sidewalk
-            self.seg[i] += 1
+            k = self.seg[i] = self.seg[i] + 1
+            if k < len(pa.half):
+                self.a[i], self.b[i], self.half[i] = pa.points[k], pa.points[k + 1], pa.half[k]
 
     def safe_to_cross(self, c0: np.ndarray, c1: np.ndarray, vehicles: np.ndarray) -> bool:
         """No vehicle footprint within :attr:`SocialForce.clear` m of the crossing c0-c1, and
