@@ -37,6 +37,7 @@ TRUCK_LENGTH = 7.0  # m
 SPAWN_REACH = 250.0  # m: an entry lane farther than this from the ego gets no traffic
 DROP_BEYOND = 300.0  # m from the ego: vehicles farther away are removed
 SPAWN_GAP = 15.0  # m: no vehicle enters closer than this to another
+EXIT_AFTER = 150.0  # m driven past a map's exit before a vehicle leaves (the camera sees 60 m)
 EGO = "ego"
 
 
@@ -156,7 +157,7 @@ class HighwayBackend:
         return out
 
     def _traffic(self) -> None:
-        """Vehicles that are crashed, past an exit or far from the ego leave; new ones enter
+        """Vehicles that are crashed, well past an exit or far from the ego leave; new ones enter
         at entry lanes near the ego (Poisson, ``vehicle_rate`` a second per lane)."""
         road, ego = self.env.road, self.ego
         ex = ego.position
@@ -164,8 +165,10 @@ class HighwayBackend:
         def leaves(v) -> bool:
             if v is ego:
                 return False
-            if v.crashed or v.lane_index[1].endswith(EXTENSION):
+            if v.crashed:
                 return True
+            if v.lane_index[1].endswith(EXTENSION):  # out of the map: gone out of sight
+                return v.lane.local_coordinates(v.position)[0] > EXIT_AFTER
             return float(np.linalg.norm(v.position - ex)) > DROP_BEYOND
 
         if any(leaves(v) for v in road.vehicles):
