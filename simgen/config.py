@@ -32,6 +32,7 @@ _NEW_FIELDS = {
         "jitter_roll": 0.0, "jitter_yaw": 0.0,
     },
     "traffic": {"ego_kind": "vehicle"},
+    "windows": {"masked_targets": 1},
 }  # fmt: skip
 
 

@@ -66,9 +66,12 @@ def test_the_draw_does_not_depend_on_the_worker_count(jittered):
     assert_same_dataset(jittered / "a", jittered / "b")
 
 
-def test_no_jitter_keeps_the_manifest_config_as_before():
+def test_fields_added_since_0_3_leave_a_default_manifest_as_before():
+    # (a dataset made before them must still resume: its manifest config compares equal)
     d = GeneratorConfig().to_dict()
     assert not any(k.startswith("jitter_") for k in d["camera"])
+    assert "masked_targets" not in d["windows"]
+    assert GeneratorConfig.from_dict(d).to_dict() == d
 
 
 @pytest.mark.parametrize(
