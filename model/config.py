@@ -29,6 +29,7 @@ class ModelConfig:
     mpe: bool = True  # Mapping Parameters Estimator (False: one learned matrix for all)
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
+    opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
     opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, or cv
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction

@@ -134,8 +134,12 @@ class OSTModel(nn.Module):
             else None
         )
         if cfg.opd:
+            # the decoder also sees the in-sight pairs per frame: how the scene moves in the
+            # image (the ego's own motion) is written in their visual tracks
+            self.opd_pairs = PairEncoder(d) if cfg.opd_context else None
+            c_in = 5 + (d if cfg.opd_context else 0)
             self.opd = Seq2Seq(
-                "transformer", 5, 2, To, L, d, cfg.layers, cfg.heads, cfg.dropout, zero_out=True
+                "transformer", c_in, 2, To, L, d, cfg.layers, cfg.heads, cfg.dropout, zero_out=True
             )
         else:
             self.opd = nn.Linear(To, L)  # along time, per coordinate; starts as "hold last"
@@ -179,6 +183,10 @@ class OSTModel(nn.Module):
             v = self.no_vpp(torch.cat([s_hat, M.flatten(-2)], -1))
         if self.cfg.opd:  # 4. OPD, a residual on the observed frames and their extrapolation
             x = torch.cat([v, s_hat, gok.unsqueeze(-1).to(v.dtype)], -1)
+            if self.opd_pairs is not None:
+                ok = b.in_gps_ok[:, :, :To] & b.in_vis_ok[:, :, :To] & b.in_agent.unsqueeze(-1)
+                ctx = self.opd_pairs(b.in_gps[:, :, :To], b.in_vis[:, :, :To], ok)
+                x = torch.cat([x, ctx.unsqueeze(1).expand(B, O, To, -1)], -1)
             base = extrapolate(v, L, self.cfg.opd_prior)
             full = base + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
         else:
