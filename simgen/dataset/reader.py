@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,11 +68,15 @@ class SceneRows:
     tracks: dict[str, Any]
     grid: RowGrid
     _stacks: dict[tuple[str, ...], np.ndarray] = field(default_factory=dict)
+    # told the bytes of each stacked copy made (the cache holding the scene keeps its total)
+    _grow: Callable[[int], None] | None = field(default=None, repr=False, compare=False)
 
     def stacked(self, names: tuple[str, ...]) -> np.ndarray:
         """(R, k) track columns ``names`` side by side (one gather serves them all); kept."""
         if names not in self._stacks:
-            self._stacks[names] = np.stack([self.tracks[c] for c in names], axis=1)
+            self._stacks[names] = a = np.stack([self.tracks[c] for c in names], axis=1)
+            if self._grow is not None:
+                self._grow(a.nbytes)
         return self._stacks[names]
 
     @property
@@ -122,6 +126,12 @@ class _Shard:
             }
         self._rows: dict[int, SceneRows] = {}
         self._nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
+        self._grow: Callable[[int], None] | None = None  # as SceneRows._grow
+
+    def _grew(self, n: int) -> None:
+        self._nbytes += n
+        if self._grow is not None:
+            self._grow(n)
 
     def rows(self, scene_id: int) -> SceneRows:
         if scene_id not in self._rows:
@@ -131,12 +141,13 @@ class _Shard:
             tracks = {c: v[t0:t1] for c, v in self.cols["tracks"].items()}
             meta = self.meta[scene_id]
             grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
-            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid)
+            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid, _grow=self._grew)
         return self._rows[scene_id]
 
     @property
     def nbytes(self) -> int:
-        return self._nbytes + sum(r.extra_bytes for r in self._rows.values())
+        """Bytes of the shard's columns and its scenes' stacked copies."""
+        return self._nbytes
 
 
 def _nbytes(v: Any) -> int:
@@ -178,6 +189,7 @@ class Dataset:
         self._scene_cache: OrderedDict[tuple[int, tuple[str, ...] | None], SceneRows] = (
             OrderedDict()
         )
+        self._bytes = 0  # cached_bytes, kept as entries come, grow and go
         self._groups: dict[str, SceneGroups | None] = {}
         self._metas: dict[int, dict[int, dict[str, Any]]] = {}
 
@@ -208,9 +220,20 @@ class Dataset:
 
     @property
     def cached_bytes(self) -> int:
-        """Bytes of decoded scenes and shards held in the cache now."""
-        scenes = sum(r.nbytes for r in self._scene_cache.values())
-        return scenes + sum(s.nbytes for s in self._cache.values())
+        """Bytes of decoded scenes and shards held in the cache now (a running total)."""
+        return self._bytes
+
+    def _grew(self, n: int) -> None:
+        self._bytes += n
+
+    def _keep(self, entry: SceneRows | _Shard) -> None:
+        """Count a new cache entry (and its later stacked copies) in the total."""
+        self._bytes += entry.nbytes
+        entry._grow = self._grew
+
+    def _drop(self, entry: SceneRows | _Shard) -> None:
+        entry._grow = None
+        self._bytes -= entry.nbytes
 
     def __len__(self) -> int:
         return len(self.scene_ids)
@@ -282,18 +305,18 @@ class Dataset:
             return self._cache[chunk]
         shard = _Shard(self.shard_tables(rec, as_dictionary=True))
         self._cache[chunk] = shard
+        self._keep(shard)
         self._evict()
         return shard
 
     def _evict(self) -> None:
         """Drop the least recently used scenes, then shards, down to ``cache_bytes`` (the
         last one read always stays)."""
-        total = self.cached_bytes
-        while total > self.cache_bytes and len(self._scene_cache) + len(self._cache) > 1:
+        while self._bytes > self.cache_bytes and len(self._scene_cache) + len(self._cache) > 1:
             if self._scene_cache:
-                total -= self._scene_cache.popitem(last=False)[1].nbytes
+                self._drop(self._scene_cache.popitem(last=False)[1])
             else:
-                total -= self._cache.popitem(last=False)[1].nbytes
+                self._drop(self._cache.popitem(last=False)[1])
 
     def _scene_groups(self, rec: dict[str, Any], name: str) -> SceneGroups | None:
         rel = rec["files"][name]["path"]
@@ -369,6 +392,7 @@ class Dataset:
         if rows is None:
             return self._shard(rec).rows(scene_id)
         self._scene_cache[key] = rows
+        self._keep(rows)
         self._evict()
         return rows
 
