@@ -32,6 +32,7 @@ class ModelConfig:
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
     opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, or cv
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
+    world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's)
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
     vpp_reach: float = 0.5  # OST: units from the image centre where the projection is exact
     vpp_margin: float = 0.1  # OST: how far beyond that points may be squashed (both learned)

@@ -32,12 +32,19 @@ def masked_mse(pred: torch.Tensor, truth: torch.Tensor, ok: torch.Tensor) -> tor
     return (((pred - truth) ** 2) * w).sum() / (w.sum() * pred.shape[-1]).clamp(min=1)
 
 
-def losses(out: Output, b: Batch) -> dict[str, torch.Tensor]:
+def losses(out: Output, b: Batch, world: float = 0.0) -> dict[str, torch.Tensor]:
     """``denoise``: L2 between the projected observed trajectory and the hidden visual
     truth (Eq. L_Denoise); ``pred``: L2 over the whole window (Eq. L_Pred, as the public
-    code, all ``L`` frames); ``loss`` their sum."""
+    code, all ``L`` frames); ``loss`` their sum, plus ``world`` times ``world`` (L2 between
+    the denoised track and the exact clean track, unit coordinates) where the data has the
+    exact track (sim) and the model a denoised one: supervision only a simulator has."""
     To = b.t_obs
     ok = b.out_vis_ok & b.out_agent.unsqueeze(-1)
     d = masked_mse(out.denoised, b.out_vis[:, :, :To], ok[:, :, :To])
     p = masked_mse(out.full, b.out_vis, ok)
-    return {"loss": d + p, "denoise": d, "pred": p}
+    parts = {"loss": d + p, "denoise": d, "pred": p}
+    if world and out.positions is not None:
+        pok = b.out_pos_ok[:, :, :To] & b.out_agent.unsqueeze(-1)
+        parts["world"] = masked_mse(out.positions, b.out_pos[:, :, :To], pok)
+        parts["loss"] = parts["loss"] + world * parts["world"]
+    return parts

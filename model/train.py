@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             t = time.perf_counter()
             b = b.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-                parts = losses(model(b), b)
+                parts = losses(model(b), b, world=model.cfg.world_loss)
             if opt is not None:
                 opt.zero_grad(set_to_none=True)
                 parts["loss"].backward()

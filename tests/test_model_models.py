@@ -185,3 +185,22 @@ def test_ost_loss_falls_on_a_small_sim_set(tmp_path_factory):
         opt.step()
     last = float(losses(model(batch), batch)["loss"].detach())
     assert last < 0.5 * first, (first, last)
+
+
+def test_the_world_loss_adds_the_weighted_error_to_the_exact_track():
+    from model.objective import Output
+
+    b = hand_batch(noise=0.0)
+    To = 6
+    b.out_pos_ok[:] = True
+    pos = b.out_pos[:, :, :To] + 0.1  # 0.1 unit off on both axes: squared error 0.01
+    out = Output(denoised=b.out_vis[:, :, :To], full=b.out_vis, positions=pos)
+    plain = losses(out, b)
+    assert "world" not in plain and float(plain["loss"]) == pytest.approx(0.0, abs=1e-12)
+    got = losses(out, b, world=2.0)
+    assert float(got["world"]) == pytest.approx(0.01, rel=1e-5)
+    assert float(got["loss"]) == pytest.approx(0.02, rel=1e-5)
+    # padded slots do not count
+    b.out_agent[:] = False
+    b.out_agent[0, 0] = True
+    assert float(losses(out, b, world=1.0)["world"]) == pytest.approx(0.01, rel=1e-5)
