@@ -86,6 +86,7 @@ def make_backend(
             seeds.sim_seed(cfg.seed, chunk),
             vehicle_rate=t.vehicle_rate / 2,
             pedestrians=t.focus_pedestrians,
+            escorts=t.escorts,
         )
     ego = cfg.camera.mode == "ego"
     focus = None

@@ -360,3 +360,24 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     run_generate([*flags, "--out", out, "--resume"], timeout=300)
     assert_same_dataset(tmp_path / "ref", out)
     assert not leftover_tmp(out)
+
+
+def test_escorts_start_ahead_of_the_ego_on_its_road_at_its_speed():
+    from simgen.backends.highway import HighwayBackend
+
+    b = HighwayBackend("merge", 0.1, 1, vehicle_rate=0.0, pedestrians=0, escorts=2)
+    b.start()
+    try:
+        b.new_episode()
+        e = b.ego
+        esc = [v for v in b.env.road.vehicles if v.target_speed == b.ego_speed and v is not e]
+        assert len(esc) == 2
+        for v in esc:
+            assert (
+                v.lane_index[:2] == e.lane_index[:2] and abs(v.lane_index[2] - e.lane_index[2]) <= 1
+            )
+            assert 18.0 <= v.position[0] - e.position[0] <= 65.0 and not v.enable_lane_change
+        xs = b.record(100).ego[:, 0]
+        assert xs[-1] - xs[0] > 0.9 * 9.9 * b.ego_speed  # the ego keeps its speed behind them
+    finally:
+        b.close()

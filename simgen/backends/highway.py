@@ -50,6 +50,9 @@ class HighwayBackend:
         seed: the generator of every episode's seed and of the walkers.
         vehicle_rate: vehicles entering per second at each entry lane near the ego.
         pedestrians: walkers kept near the ego.
+        escorts: vehicles placed ahead of the ego at each episode's start, on its lane and
+            the next, driving at its speed along its route (as SUMO's escorts: agents the
+            camera keeps in sight).
         ego_speed: the ego's target speed in m/s (None: the map's, ``MAPS[kind]``).
     """
 
@@ -61,6 +64,7 @@ class HighwayBackend:
         *,
         vehicle_rate: float,
         pedestrians: int,
+        escorts: int = 0,
         ego_speed: float | None = None,
     ):
         if kind not in MAPS:
@@ -68,6 +72,7 @@ class HighwayBackend:
         self.kind, self.dt, self.seed = kind, float(dt), int(seed)
         self.vehicle_rate = float(vehicle_rate)
         self.pedestrians = int(pedestrians)
+        self.escorts = int(escorts)
         self.ego_speed = MAPS[kind]["ego_speed"] if ego_speed is None else float(ego_speed)
         self.rng = np.random.default_rng([self.seed, 0x4817])
         self.env = None
@@ -121,11 +126,41 @@ class HighwayBackend:
         env.road.vehicles[env.road.vehicles.index(old)] = ego
         env.controlled_vehicles[0] = ego
         self.ego = ego
+        self._add_escorts()
         self._vehicle_cls = _class(env.config["other_vehicles_type"])
         self._obstacles.clear()
         env.road.objects = [o for o in env.road.objects if not getattr(o, "ost_walker", False)]
         if self.walkers is not None:
             self.walkers.populate(self.ego_xy())
+
+    def _add_escorts(self) -> None:
+        """``escorts`` IDM vehicles 18-35 m ahead of the ego (each next one 20 m farther, or
+        10, 20 or 30 m more where another vehicle is too close, :func:`_apart`), on its lane
+        and the lanes beside it in turn, at its speed, keeping their lanes on its route."""
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        road, ego = self.env.road, self.ego
+        a, b, i = ego.lane_index
+        n = len(road.network.graph[a][b])
+        lanes = [j for j in (i, i + 1, i - 1) if 0 <= j < n]
+        s0 = ego.lane.local_coordinates(ego.position)[0]
+        for k in range(self.escorts):
+            j = lanes[k % len(lanes)]
+            s = s0 + self.rng.uniform(18.0, 35.0) + 20.0 * (k // len(lanes))
+            for _ in range(4):  # the first free spot 10 m apart, on the ego's road only
+                v = IDMVehicle.make_on_lane(road, (a, b, j), longitudinal=s, speed=ego.speed)
+                free = all(_apart(v, o) for o in road.vehicles)
+                if free or s > road.network.get_lane((a, b, j)).length:
+                    break
+                s += 10.0
+            if not free or s > road.network.get_lane((a, b, j)).length:
+                continue  # its route is known to go on only from the ego's road
+            v.target_speed = self.ego_speed
+            v.enable_lane_change = False
+            rest = [r[:2] for r in ego.route or []]
+            after = rest[rest.index((a, b)) + 1 :] if (a, b) in rest else []
+            v.route = [(a, b, j)] + [(f, t, None) for f, t in after]
+            road.vehicles.append(v)
 
     def warm_up(self, seconds: float) -> None:
         """Nothing: each clip is a fresh highway-env episode whose traffic is already flowing
@@ -277,6 +312,16 @@ class HighwayBackend:
             heading=np.concatenate(hs),
             ego=ego,
         )
+
+
+def _apart(v, o) -> bool:
+    """Vehicles ``v`` and ``o`` are :data:`SPAWN_GAP` / 2 m apart along ``v``'s lane, or
+    beside each other in other lanes (3 m or more sideways, 5.5 m or more apart)."""
+    s, lat = v.lane.local_coordinates(o.position)
+    s -= v.lane.local_coordinates(v.position)[0]
+    if abs(lat) < 3.0:
+        return abs(s) >= SPAWN_GAP / 2
+    return float(np.linalg.norm(o.position - v.position)) >= 5.5
 
 
 _IDM_FIELDS = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
