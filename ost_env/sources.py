@@ -8,14 +8,18 @@ config: ``dataset`` set -> :class:`ReplaySource`, else
 
 from __future__ import annotations
 
+import os
+import threading
+import weakref
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
-from ost_env.observe import Slots
+from ost_env.observe import Encoder, Slots
 from ost_env.spaces import type_codes
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
@@ -23,8 +27,10 @@ from simgen.window_cut import Window
 from simgen.window_index import FLOAT_FIELDS, SceneWindows, WindowIndex
 
 # An episode reads its scene once (each is served once per pass), so the reader's cache
-# needs to hold a few scenes only; a small one also keeps its bookkeeping cheap.
+# needs to hold a few scenes only (the current one and the next, read ahead).
 CACHE_BYTES = 16 << 20
+
+_SOURCES: weakref.WeakSet[ReplaySource] = weakref.WeakSet()  # for the fork hook below
 
 
 class Source(Protocol):
@@ -47,14 +53,25 @@ class LazyEpisode(Sequence):
         self.source, self.scene_id = source, int(scene_id)
         self.ks = source.index.scene_range(scene_id)
         self._windows: SceneWindows | None = None
+        self._slots: Slots | None = None
+        self._encoder: Encoder | None = None  # made with the slots, handed out once
 
     def __getstate__(self) -> dict:
-        return {**self.__dict__, "_windows": None}
+        return {**self.__dict__, "_windows": None, "_slots": None, "_encoder": None}
 
     def _scene(self) -> SceneWindows:
         if self._windows is None:
-            self._windows = self.source.index.scene_windows(self.scene_id)
+            self._windows, self._slots, self._encoder = self.source.prepared(self.scene_id)
         return self._windows
+
+    def encoder(self, cfg: EnvConfig) -> Encoder:
+        """A new :class:`ost_env.observe.Encoder` of the episode's slots under ``cfg`` (the
+        one read ahead with them, the first time, if ``cfg`` is the source's)."""
+        self._scene()
+        encoder, self._encoder = self._encoder, None
+        if encoder is None or cfg != self.source.cfg:
+            encoder = Encoder(self._slots, cfg)
+        return encoder
 
     def __len__(self) -> int:
         return len(self.ks)
@@ -65,25 +82,30 @@ class LazyEpisode(Sequence):
     def slots(self) -> Slots:
         """The episode's windows stacked (:class:`ost_env.observe.Slots`), gathered from the
         scene's rows for all windows at once (the values :class:`Window` holds)."""
-        sw = self._scene()
-        t0, cols, used, fl, bl = sw.gather(range(len(sw)))
-        fr, meta = sw.frames, sw.frames.meta
-        f = np.searchsorted(fr.frame, t0)[:, None] + np.arange(self.source.cfg.length)
-        return Slots(
-            present=bl[..., 0],
-            visible=bl[..., 1],
-            gps_valid=bl[..., 3],
-            visual_valid=bl[..., 0] & bl[..., 2],
-            **{name: fl[..., a:b] for name, (a, b) in FLOAT_FIELDS.items()},
-            mask=used,
-            type_code=np.where(used, type_codes(fr.labels[1])[cols], 0).astype(np.int8),
-            P=fr.P[f],
-            ego_pose=fr.ego[f],
-            scene_id=np.full(len(t0), self.scene_id),
-            t0=t0,
-            image_size=(int(meta["width"]), int(meta["height"])),
-            fps=float(meta["fps"]),
-        )
+        self._scene()
+        return self._slots
+
+
+def scene_slots(sw: SceneWindows, length: int) -> Slots:
+    """All windows of ``sw`` stacked (:class:`ost_env.observe.Slots`), ``length`` frames each."""
+    t0, cols, used, fl, bl = sw.gather(range(len(sw)))
+    fr, meta = sw.frames, sw.frames.meta
+    f = np.searchsorted(fr.frame, t0)[:, None] + np.arange(length)
+    return Slots(
+        present=bl[..., 0],
+        visible=bl[..., 1],
+        gps_valid=bl[..., 3],
+        visual_valid=bl[..., 0] & bl[..., 2],
+        **{name: fl[..., a:b] for name, (a, b) in FLOAT_FIELDS.items()},
+        mask=used,
+        type_code=np.where(used, type_codes(fr.labels[1])[cols], 0).astype(np.int8),
+        P=fr.P[f],
+        ego_pose=fr.ego[f],
+        scene_id=np.full(len(t0), sw.scene_id),
+        t0=t0,
+        image_size=(int(meta["width"]), int(meta["height"])),
+        fps=float(meta["fps"]),
+    )
 
 
 class ReplaySource:
@@ -95,6 +117,11 @@ class ReplaySource:
     a random order (all drawn from the env's ``np_random``), so that a shard is decoded once
     per pass instead of once per episode (a shuffle buffer of one shard, as WebDataset's).
     Pickling keeps the order and the position; the dataset is reopened on unpickling.
+
+    Read-ahead: once an episode has its scene, the next scene of the queue is read and
+    stacked in a background thread (Parquet decoding and most numpy work release the GIL)
+    while the agent steps through this one; nothing there draws from ``rng``, so episodes
+    are the same with or without it. The dataset is only touched under a lock.
     """
 
     def __init__(self, cfg: EnvConfig):
@@ -109,6 +136,43 @@ class ReplaySource:
         self.cfg = state["cfg"]
         self._open()
         self.queue = state["queue"]
+
+    def _fresh_threads(self) -> None:
+        """No read-ahead running (at opening, and in a forked child, where the thread is gone)."""
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
+        self._ahead: tuple[int, Future] | None = None  # (scene id, its prepared arrays)
+        self._checking: set[int] = set()  # shards whose checksums are checked ahead
+
+    def _prepare(self, scene_id: int) -> tuple[SceneWindows, Slots, Encoder]:
+        with self._lock:
+            sw = self.index.scene_windows(scene_id)
+        slots = scene_slots(sw, self.cfg.length)
+        return sw, slots, Encoder(slots, self.cfg)
+
+    def prepared(self, scene_id: int) -> tuple[SceneWindows, Slots, Encoder]:
+        """Scene ``scene_id``'s windows, stacked slots and their encoder (read ahead if it
+        was the next in the queue), and the read-ahead of the scene after it started."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == scene_id:
+            out = ahead[1].result()
+        else:
+            if ahead is not None:
+                ahead[1].cancel()
+            out = self._prepare(scene_id)
+        if len(self.queue):
+            if self._pool is None:  # one thread reads scenes, the other checks shards
+                self._pool = ThreadPoolExecutor(2, thread_name_prefix="ost-replay-ahead")
+            nxt = int(self.scene_ids[int(self.queue[0])])
+            self._ahead = (nxt, self._pool.submit(self._prepare, nxt))
+            if self.cfg.verify_checksums:  # the next shard's checksums, long before its turn
+                later = self._shard[self.queue]
+                new = np.flatnonzero(later != later[0])
+                if len(new) and int(later[new[0]]) not in self._checking:
+                    self._checking.add(int(later[new[0]]))
+                    sid = int(self.scene_ids[int(self.queue[new[0]])])
+                    self._pool.submit(self.dataset.check_files, sid)  # a failure: read again
+        return out
 
     def _open(self) -> None:
         cfg = self.cfg
@@ -148,6 +212,8 @@ class ReplaySource:
             )
         chunk = {s: r["chunk"] for r in self.dataset.shards for s in r["scene_ids"]}
         self._shard = np.array([chunk[int(s)] for s in self.scene_ids], dtype=np.int64)
+        self._fresh_threads()
+        _SOURCES.add(self)
 
     def restart(self, rng: np.random.Generator) -> None:
         """A new pass over the scenes, in an order drawn from ``rng``."""
@@ -163,7 +229,19 @@ class ReplaySource:
         return LazyEpisode(self, int(self.scene_ids[j]))
 
     def close(self) -> None:
-        pass
+        """Stop the read-ahead (waiting for a read in progress)."""
+        pool, self._pool, self._ahead = self._pool, None, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _after_fork() -> None:
+    for source in list(_SOURCES):
+        source._fresh_threads()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork)
 
 
 def make_source(cfg: EnvConfig) -> Source:

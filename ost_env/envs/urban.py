@@ -191,9 +191,13 @@ class UrbanEnv(gym.Env):
     def _show(self, j: int) -> None:
         """Make window ``j`` of the episode the current observation."""
         if self._encoder is None:  # the episode's arrays, stacked once
-            slots = getattr(self._episode, "slots", None)
-            slots = slots() if slots else stack_windows(list(self._episode))
-            self._encoder = Encoder(slots, self.config)
+            encoder = getattr(self._episode, "encoder", None)  # replay: read ahead
+            if encoder is not None:
+                self._encoder = encoder(self.config)
+            else:
+                slots = getattr(self._episode, "slots", None)
+                slots = slots() if slots else stack_windows(list(self._episode))
+                self._encoder = Encoder(slots, self.config)
         self._obs, self._truth = self._encoder(j, self.np_random)
 
     @property

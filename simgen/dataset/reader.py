@@ -258,6 +258,15 @@ class Dataset:
             self._checked.add(rel)
         return path
 
+    def check_files(self, scene_id: int) -> None:
+        """Check the files of scene ``scene_id``'s shard against the manifest's checksums now
+        (with ``verify``, once per file), so that a later read does not wait for it; raises
+        as a read would. Safe to call from another thread than the one reading (a file
+        checked by both at once is checked twice)."""
+        rec = self._record(scene_id)
+        for name in TABLES:
+            self._read_check(rec["files"][name]["path"], rec["files"][name])
+
     def _read(
         self,
         rel: str,
