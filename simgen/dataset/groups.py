@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -54,4 +55,13 @@ class SceneGroups:
         if g is None:
             empty = self.file.schema_arrow.empty_table()
             return empty if columns is None else empty.select(columns)
-        return self.file.read_row_group(g, columns=columns)
+        names = self.file.schema_arrow.names if columns is None else list(columns)
+        if "scene_id" not in names:
+            return self.file.read_row_group(g, columns=names)
+        # the group holds this scene alone (its statistics say so): its scene_id column is
+        # made, not decoded (a tenth of the time of a scene's track columns)
+        k = names.index("scene_id")
+        table = self.file.read_row_group(g, columns=names[:k] + names[k + 1 :])
+        field = self.file.schema_arrow.field("scene_id")
+        sid = pa.array(np.full(table.num_rows, scene_id), type=field.type)
+        return table.add_column(k, field, sid)
