@@ -24,8 +24,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +36,11 @@ from simgen.config import GeneratorConfig
 from simgen.dataset.files import sha256
 from simgen.dataset.groups import SceneGroups
 from simgen.dataset.manifest import read_manifest
+from simgen.dataset.rows import SceneRows, Shard
 from simgen.dataset.schemas import (
     SCHEMAS,
     TABLES,
     RowGrid,
-    Strings,
     scene_from_columns,
     table_columns,
 )
@@ -51,109 +50,6 @@ from simgen.scene import Scene
 DEFAULT_CACHE_BYTES = 1 << 30  # decoded shards kept in memory (a 100-scene shard is ~100 MB)
 _STRINGS = ["agent_id", "agent_type"]  # read as dictionaries: 5x faster than plain strings
 _KEYS = ("scene_id", "frame", "agent_id", "agent_type")  # tracks columns every read keeps
-
-
-@dataclass
-class SceneRows:
-    """One scene's rows as read-only numpy views into a cached shard (copy before changing).
-
-    ``frames`` (T rows, frame order) and ``tracks`` (R rows, frame-major) hold the tables'
-    columns (:func:`~simgen.dataset.schemas.table_columns`); ``grid`` places the track rows
-    on the scene's ``(T, N)`` grids, its agent columns being ``agent_id``'s sorted order as in
-    :class:`Scene`.
-    """
-
-    meta: dict[str, Any]  # the scene's row of the scenes table
-    frames: dict[str, Any]
-    tracks: dict[str, Any]
-    grid: RowGrid
-    _stacks: dict[tuple[str, ...], np.ndarray] = field(default_factory=dict)
-    # told the bytes of each stacked copy made (the cache holding the scene keeps its total)
-    _grow: Callable[[int], None] | None = field(default=None, repr=False, compare=False)
-
-    def stacked(self, names: tuple[str, ...]) -> np.ndarray:
-        """(R, k) track columns ``names`` side by side (one gather serves them all); kept."""
-        if names not in self._stacks:
-            self._stacks[names] = a = np.stack([self.tracks[c] for c in names], axis=1)
-            if self._grow is not None:
-                self._grow(a.nbytes)
-        return self._stacks[names]
-
-    @property
-    def extra_bytes(self) -> int:
-        """Bytes of the stacked copies this scene keeps."""
-        return sum(a.nbytes for a in self._stacks.values())
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of the scene's own columns and stacked copies (for a scene read alone)."""
-        cols = [*self.frames.values(), *self.tracks.values()]
-        return sum(_nbytes(v) for v in cols) + self.extra_bytes
-
-    @property
-    def agent_id(self) -> np.ndarray:
-        """(N,) agent ids in agent-column order."""
-        ids = self.tracks["agent_id"]
-        return ids.values[self.grid.keys]
-
-    @property
-    def agent_type(self) -> np.ndarray:
-        """(N,) agent types in agent-column order."""
-        kinds = self.tracks["agent_type"]
-        return kinds.values[kinds.codes[self.grid.first]]
-
-
-class _Shard:
-    """One shard decoded to numpy columns, with each scene's row ranges."""
-
-    def __init__(self, tables: dict[str, pa.Table]):
-        self.cols = {name: table_columns(t) for name, t in tables.items()}
-        self.meta = {r["scene_id"]: r for r in tables["scenes"].to_pylist()}
-        self.ranges: dict[str, dict[int, tuple[int, int]]] = {}
-        for name in ("frames", "tracks"):
-            cols = self.cols[name]
-            sid, frame = cols["scene_id"], cols["frame"]
-            d_sid, d_frame = np.diff(sid), np.diff(frame)
-            if not np.all((d_sid > 0) | ((d_sid == 0) & (d_frame >= 0))):
-                # Not written by simgen (its rows come in scene then frame order): sort once.
-                order = np.lexsort((cols["frame"], sid))
-                self.cols[name] = cols = {c: v[order] for c, v in cols.items()}
-                sid = cols["scene_id"]
-            ids, lo = np.unique(sid, return_index=True)
-            hi = np.append(lo[1:], len(sid))
-            self.ranges[name] = {
-                int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)
-            }
-        self._rows: dict[int, SceneRows] = {}
-        self._nbytes = sum(_nbytes(v) for cols in self.cols.values() for v in cols.values())
-        self._grow: Callable[[int], None] | None = None  # as SceneRows._grow
-
-    def _grew(self, n: int) -> None:
-        self._nbytes += n
-        if self._grow is not None:
-            self._grow(n)
-
-    def rows(self, scene_id: int) -> SceneRows:
-        if scene_id not in self._rows:
-            f0, f1 = self.ranges["frames"].get(scene_id, (0, 0))
-            t0, t1 = self.ranges["tracks"].get(scene_id, (0, 0))
-            frames = {c: v[f0:f1] for c, v in self.cols["frames"].items()}
-            tracks = {c: v[t0:t1] for c, v in self.cols["tracks"].items()}
-            meta = self.meta[scene_id]
-            grid = RowGrid(tracks["frame"], tracks["agent_id"].codes, meta["n_frames"])
-            self._rows[scene_id] = SceneRows(meta, frames, tracks, grid, _grow=self._grew)
-        return self._rows[scene_id]
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of the shard's columns and its scenes' stacked copies."""
-        return self._nbytes
-
-
-def _nbytes(v: Any) -> int:
-    if isinstance(v, Strings):
-        return v.codes.nbytes + sum(len(s) + 50 for s in v.values)  # ~ a Python str's size
-    return v.nbytes
 
 
 class Dataset:
@@ -184,7 +80,7 @@ class Dataset:
         self._checked: set[str] = set()
         camera = self.manifest["config"]["camera"]
         self._camera = (camera["near"], camera["far"], camera["max_occlusion"])
-        self._cache: OrderedDict[int, _Shard] = OrderedDict()
+        self._cache: OrderedDict[int, Shard] = OrderedDict()
         # (scene_id, tracks columns or None for all) -> decoded rows
         self._scene_cache: OrderedDict[tuple[int, tuple[str, ...] | None], SceneRows] = (
             OrderedDict()
@@ -226,12 +122,12 @@ class Dataset:
     def _grew(self, n: int) -> None:
         self._bytes += n
 
-    def _keep(self, entry: SceneRows | _Shard) -> None:
+    def _keep(self, entry: SceneRows | Shard) -> None:
         """Count a new cache entry (and its later stacked copies) in the total."""
         self._bytes += entry.nbytes
         entry._grow = self._grew
 
-    def _drop(self, entry: SceneRows | _Shard) -> None:
+    def _drop(self, entry: SceneRows | Shard) -> None:
         entry._grow = None
         self._bytes -= entry.nbytes
 
@@ -307,12 +203,12 @@ class Dataset:
             for name in TABLES
         }
 
-    def _shard(self, rec: dict[str, Any]) -> _Shard:
+    def _shard(self, rec: dict[str, Any]) -> Shard:
         chunk = rec["chunk"]
         if chunk in self._cache:
             self._cache.move_to_end(chunk)
             return self._cache[chunk]
-        shard = _Shard(self.shard_tables(rec, as_dictionary=True))
+        shard = Shard(self.shard_tables(rec, as_dictionary=True))
         self._cache[chunk] = shard
         self._keep(shard)
         self._evict()
