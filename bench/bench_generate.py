@@ -61,13 +61,14 @@ class Run:
     rest: float = 0.0
 
 
-def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
+def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path, junction: str | None = None) -> Run:
     """Start the chunk's simulation and step its recorded frames, reading every agent's
     position with libsumo's public getters, timing each scene's frames. The traffic is the
-    generator's: the ego's route upkeep and the focus traffic run on the same steps."""
+    generator's: the ego's route upkeep and the focus traffic run on the same steps
+    (``junction``: the one a fixed camera watches, see ``simgen.chunk.chunk_junction``)."""
     n_scenes = len(cfg.chunk_scenes(chunk))
     t0 = time.perf_counter()
-    backend = make_backend(cfg, chunk, net)
+    backend = make_backend(cfg, chunk, net, junction=junction)
     backend.start()
     import libsumo as ls
 

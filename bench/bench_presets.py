@@ -35,7 +35,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_generate import Run, _fastest, generator  # noqa: E402
-from simgen.chunk import chunk_junction, make_backend, static_views  # noqa: E402
+from bench.bench_generate import raw_stepping as generate_raw_stepping  # noqa: E402
+from simgen.chunk import chunk_junction, static_views  # noqa: E402
 from simgen.config import GeneratorConfig, apply_preset  # noqa: E402
 from simgen.export import main as export_main  # noqa: E402
 from simgen.generate import make_map  # noqa: E402
@@ -161,31 +161,7 @@ def raw_stepping(cfg: GeneratorConfig, chunk: int, net: Path) -> Run:
     junction = None
     if cfg.camera.mode == "static":
         junction = chunk_junction(cfg, chunk, list(static_views(net, cfg)))
-    t0 = time.perf_counter()
-    backend = make_backend(cfg, chunk, net, junction=junction)
-    backend.start()
-    import libsumo as ls
-
-    V, Pn = ls.vehicle, ls.person
-    scenes = []
-    try:
-        start = time.perf_counter() - t0
-        backend.warm_up(cfg.traffic.warmup)
-        for _ in cfg.chunk_scenes(chunk):
-            t = time.perf_counter()
-            for _ in range(cfg.frames):
-                ls.simulationStep()
-                backend.upkeep(V.getIDList())
-                for v in V.getIDList():
-                    V.getPosition(v)
-                for p in Pn.getIDList():
-                    Pn.getPosition(p)
-            scenes.append(time.perf_counter() - t)
-    finally:
-        t = time.perf_counter()
-        backend.close()
-        start += time.perf_counter() - t
-    return Run(start, scenes)
+    return generate_raw_stepping(cfg, chunk, net, junction=junction)
 
 
 def speed(preset: str, n: int, per_sim: int, repeats: int) -> str:

@@ -34,12 +34,6 @@ def _inputs(b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
     return fill_gaps(b.out_gps[:, :, :To], ok), ok
 
 
-def _pairs(b: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    To = b.t_obs
-    ok = b.in_gps_ok[:, :, :To] & b.in_vis_ok[:, :, :To] & b.in_agent.unsqueeze(-1)
-    return b.in_gps[:, :, :To], b.in_vis[:, :, :To], ok
-
-
 def _kalman(s: torch.Tensor, ok: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
     B, O, T, _ = s.shape
     z = s.detach().cpu().numpy().reshape(B * O, T, 2)
@@ -70,7 +64,7 @@ class SeqBaseline(nn.Module):
         if self.cfg.arch == "kalman-seq":
             s = _kalman(s, ok, self.cfg)
         B, O, To, _ = s.shape
-        ctx = self.pairs(*_pairs(b)).unsqueeze(1).expand(B, O, To, -1)
+        ctx = self.pairs(*b.in_pairs()).unsqueeze(1).expand(B, O, To, -1)
         x = torch.cat([s, ok.unsqueeze(-1).to(s.dtype), ctx], -1).flatten(0, 1)
         if self.cfg.two_stage:
             v = self.stage1(x)
@@ -96,7 +90,7 @@ class ConstantVelocity(nn.Module):
         s, ok = _inputs(b)
         s = _kalman(s, ok, self.cfg)
         B, O, To, _ = s.shape
-        H = dlt_homography(*_pairs(b), self.cfg.dlt_window)
+        H = dlt_homography(*b.in_pairs(), self.cfg.dlt_window)
         v = project(H.unsqueeze(1).expand(B, O, To, 3, 3), s, reach=self.cfg.vpp_reach)
         k = min(self.last, To - 1)
         vel = (v[:, :, -1] - v[:, :, -1 - k]) / max(k, 1) if k else torch.zeros_like(v[:, :, -1])

@@ -207,6 +207,13 @@ class Batch:
     def size(self) -> int:
         return int(self.in_gps.shape[0])
 
+    def in_pairs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The in-sight (sensor, visual) pairs over the observed frames, (B, A, T_obs, 2)
+        each, and where both are valid for a real agent (B, A, T_obs)."""
+        To = self.t_obs
+        ok = self.in_gps_ok[:, :, :To] & self.in_vis_ok[:, :, :To] & self.in_agent.unsqueeze(-1)
+        return self.in_gps[:, :, :To], self.in_vis[:, :, :To], ok
+
     def pixels(self, unit: torch.Tensor) -> torch.Tensor:
         """Unit image points (B, O, T, 2) -> pixels."""
         return unit * self.px[:, None, None, :]

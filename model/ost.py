@@ -164,8 +164,7 @@ class OSTModel(nn.Module):
             return normalise_h(b.H[:, :To])
         if self.mpe is None:
             return normalise_h(self.fixed_m).expand(b.size, To, 3, 3)
-        ok = b.in_gps_ok[:, :, :To] & b.in_vis_ok[:, :, :To] & b.in_agent.unsqueeze(-1)
-        return self.mpe(b.in_gps[:, :, :To], b.in_vis[:, :, :To], ok)
+        return self.mpe(*b.in_pairs())
 
     def forward(self, b: Batch) -> Output:
         To, L = b.t_obs, self.cfg.length
@@ -184,8 +183,7 @@ class OSTModel(nn.Module):
         if self.cfg.opd:  # 4. OPD, a residual on the observed frames and their extrapolation
             x = torch.cat([v, s_hat, gok.unsqueeze(-1).to(v.dtype)], -1)
             if self.opd_pairs is not None:
-                ok = b.in_gps_ok[:, :, :To] & b.in_vis_ok[:, :, :To] & b.in_agent.unsqueeze(-1)
-                ctx = self.opd_pairs(b.in_gps[:, :, :To], b.in_vis[:, :, :To], ok)
+                ctx = self.opd_pairs(*b.in_pairs())
                 x = torch.cat([x, ctx.unsqueeze(1).expand(B, O, To, -1)], -1)
             base = extrapolate(v, L, self.cfg.opd_prior)
             full = base + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
