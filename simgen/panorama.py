@@ -46,7 +46,7 @@ import numpy as np
 from simgen import camera as cam
 from simgen.errors import SimgenError
 from simgen.scene import Scene
-from simgen.visibility import GRID, BuildingIndex, mark_hidden, nearer_pairs
+from simgen.visibility import BuildingIndex, box_samples, mark_hidden, nearer_pairs
 
 
 @dataclass(frozen=True)
@@ -204,11 +204,7 @@ def occlusion(
     M = len(flat)
     if M == 0:
         return occ
-    ti, ai = np.divmod(flat, N)
-    b = box2d.reshape(-1, 4).take(flat, axis=0).T  # (4, M)
-    d = rho.reshape(-1).take(flat)
-    su = b[0] + GRID[:, None] * (b[2] - b[0])  # (3, M), unwrapped columns
-    sv = b[1] + GRID[:, None] * (b[3] - b[1])
+    ti, ai, d, su, sv = box_samples(box2d, rho, flat, N)  # su: unwrapped columns
     hidden = np.zeros((3, 3, M), dtype=bool)
     m, ob, _ = nearer_pairs(flat, sv, box2d, rho, occluders)
     with np.errstate(invalid="ignore"):

@@ -126,6 +126,20 @@ def _inverse(K: np.ndarray) -> np.ndarray:
     return _cached_inverse(tuple(K.ravel().tolist()))
 
 
+def box_samples(
+    box2d: np.ndarray, dist: np.ndarray, flat: np.ndarray, N: int
+) -> tuple[np.ndarray, ...]:
+    """The candidates ``flat`` (M,) (indices into (T, N) grids): their frames and agents
+    (M,) each, their distances ``dist`` (M,), and their boxes' 3 x 3 sample grid as columns
+    and rows (3, M) each, candidates on the last axis."""
+    ti, ai = np.divmod(flat, N)
+    b = box2d.reshape(-1, 4).take(flat, axis=0).T  # (4, M)
+    d = dist.reshape(-1).take(flat)
+    su = b[0] + GRID[:, None] * (b[2] - b[0])  # (3, M) sample columns
+    sv = b[1] + GRID[:, None] * (b[3] - b[1])  # (3, M) sample rows
+    return ti, ai, d, su, sv
+
+
 def occlusion(
     box2d: np.ndarray,
     depth: np.ndarray,
@@ -150,11 +164,7 @@ def occlusion(
     M = len(flat)
     if M == 0:
         return occ
-    ti, ai = np.divmod(flat, N)
-    b = box2d.reshape(-1, 4).take(flat, axis=0).T  # (4, M)
-    d = depth.reshape(-1).take(flat)
-    su = b[0] + GRID[:, None] * (b[2] - b[0])  # (3, M) sample columns
-    sv = b[1] + GRID[:, None] * (b[3] - b[1])  # (3, M) sample rows
+    ti, ai, d, su, sv = box_samples(box2d, depth, flat, N)
     hidden = np.zeros((3, 3, M), dtype=bool)  # sample row, sample column, candidate
 
     # Nearer agents' boxes: the pairs that may hide a sample, then each sample's test.
