@@ -163,6 +163,8 @@ def run_chunk(
     ``cfg.clip_budget`` clips the chunk ends with what it has (counted too).
     ``work_dir`` holds the simulation's temporary files (see :class:`SumoBackend`).
     """
+    if cfg.traffic.egos_per_sim > 1:  # placeholder until the multi-ego backend lands
+        raise SimgenError("--egos-per-sim above 1 is not built yet; leave it at 1")
     skipped = Counter() if skipped is None else skipped
     scene_ids = cfg.chunk_scenes(chunk)
     T = cfg.frames

@@ -31,7 +31,7 @@ _NEW_FIELDS = {
         "rig": "", "panorama": "", "jitter_height": 0.0, "jitter_pitch": 0.0,
         "jitter_roll": 0.0, "jitter_yaw": 0.0,
     },
-    "traffic": {"ego_kind": "vehicle"},
+    "traffic": {"ego_kind": "vehicle", "egos_per_sim": 1},
     "windows": {"masked_targets": 1},
 }  # fmt: skip
 
@@ -71,6 +71,8 @@ class TrafficConfig:
     # vehicle: the ego camera rides a car on the roads; robot: a walking-speed robot (a SUMO
     # person) on sidewalks and crossings, at ego_speed, with focus persons all around it.
     ego_kind: str = "vehicle"
+    # camera egos in one simulation, each recording its own scenes from the same traffic
+    egos_per_sim: int = 1
 
 
 @dataclass(frozen=True)
@@ -192,6 +194,10 @@ class GeneratorConfig:
         t = self.traffic
         need(
             t.vehicle_rate >= 0 and t.pedestrian_rate >= 0, "traffic rates must be >= 0 per second"
+        )
+        need(
+            1 <= t.egos_per_sim <= 16,
+            f"--egos-per-sim must be in [1, 16], got {t.egos_per_sim}",
         )
         shares = t.truck_share + t.bus_share + t.bicycle_share
         need(

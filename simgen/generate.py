@@ -139,6 +139,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--set camera.mount.height=1.5 (groups: map, traffic, buildings, camera, windows; "
         "repeatable; applied last, after --preset)",
     )
+    p.add_argument(
+        "--egos-per-sim",
+        type=int,
+        default=None,
+        help="camera egos in one simulation, each recording its own scenes from the same "
+        "traffic (default 1)",
+    )
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
@@ -220,6 +227,8 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         cfg = replace(cfg, windows=replace(cfg.windows, **w))
     if a.warmup is not None:
         cfg = replace(cfg, traffic=replace(cfg.traffic, warmup=a.warmup))
+    if a.egos_per_sim is not None:
+        cfg = replace(cfg, traffic=replace(cfg.traffic, egos_per_sim=a.egos_per_sim))
     if a.camera is not None:
         cfg = replace(cfg, camera=replace(cfg.camera, mode=a.camera))
     if a.noise is not None:
