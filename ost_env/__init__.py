@@ -15,6 +15,8 @@ id                         what
 ``OST-Urban-natural-v0``   the same, out of sight = really not visible
 ``OST-Crossing-v0``        a fixed Vi-Fi-like camera at a busy junction, masked
 ``OST-Crossing-natural-v0`` the fixed camera, natural protocol
+``OST-Highway-v0``         ego camera on highway-env's roads (``map``: highway, merge,
+                           roundabout, intersection), masked
 =========================  ======================================================
 
 Options: :class:`ost_env.config.EnvConfig` (``default_config()``).
@@ -35,6 +37,7 @@ ENV_IDS = {
     "OST-Urban-natural-v0": "ost_env.envs.urban:UrbanNaturalEnv",
     "OST-Crossing-v0": "ost_env.envs.urban:CrossingEnv",
     "OST-Crossing-natural-v0": "ost_env.envs.urban:CrossingNaturalEnv",
+    "OST-Highway-v0": "ost_env.envs.urban:OSTHighwayEnv",
 }
 
 

@@ -18,8 +18,13 @@ from simgen.windows import WindowConfig
 
 PROTOCOLS = ("masked", "natural")
 PRESETS = ("urban", "vifi", "sparse", "dense")  # simgen scenario presets (live source)
+EGO_PRESETS = ("urban", "sparse", "dense")  # the presets with an ego car camera
 SENSOR_FRAMES = ("auto", "ego", "window", "world")
-MAPS = ("grid", "spider", "rand")
+BACKENDS = ("sumo", "highway")  # live simulator: libsumo | highway-env
+MAPS = {  # the maps of each live backend (simgen's --map)
+    "sumo": ("grid", "spider", "rand"),
+    "highway": ("highway", "merge", "roundabout", "intersection"),
+}
 SPLITS = ("train", "valid", "test")
 
 
@@ -36,8 +41,9 @@ class EnvConfig:
     split: str = "train"  # replay: train | valid | test (simgen's split by scene)
     index_dir: str | None = None  # replay: where the window index goes (default DATASET/windows)
     verify_checksums: bool = True  # replay: check a shard's SHA-256 when first read (~4 ms/MB)
+    backend: str = "sumo"  # live: sumo (own libsumo simulation) | highway (highway-env)
     preset: str = "urban"  # live: simgen scenario (urban: ego camera; vifi: fixed camera)
-    map: str = "grid"  # live: grid | spider | rand, built once into cache_dir
+    map: str = "grid"  # live: built once into cache_dir; MAPS[backend] (sumo: grid | spider | rand)
     noise: str | None = None  # live: simgen --noise text (None: the generator's default)
     episode_frames: int = 300  # live: frames of one clip = one episode (30 s at 10 Hz)
     warmup: float = 20.0  # live: s simulated before the first clip of a simulation
@@ -91,7 +97,18 @@ class EnvConfig:
         one_of("protocol", PROTOCOLS)
         one_of("split", SPLITS)
         one_of("preset", PRESETS)
-        one_of("map", MAPS)
+        one_of("backend", BACKENDS)
+        maps = MAPS[self.backend]
+        need(
+            self.map in maps,
+            f"map is {self.map!r}, not a map of the {self.backend} backend; use one of: "
+            f"{', '.join(maps)}",
+        )
+        need(
+            self.backend != "highway" or self.preset in EGO_PRESETS,
+            f"the highway backend has an ego car camera only, and preset {self.preset!r} has "
+            f"none; use one of: {', '.join(EGO_PRESETS)}",
+        )
         one_of("sensor_frame", SENSOR_FRAMES)
         for name in ("t_obs", "stride", "max_in_sight", "max_out_of_sight", "clips_per_sim"):
             value = getattr(self, name)

@@ -13,6 +13,15 @@ libsumo runs one simulation per process, and a second start would silently repla
 first, so a process runs at most one live simulation: the first ``reset()`` of a second live
 env while another one's simulation runs raises :class:`LiveSimulationError` and leaves the
 running one untouched (making it is fine; use ``AsyncVectorEnv`` for several at once).
+
+``backend="highway"`` (``OST-Highway-v0``) runs simgen's highway-env backend instead: the map
+(highway, merge, roundabout or intersection, :data:`ost_env.config.MAPS`) is built the same
+way into the cache, each clip is one highway-env episode (``record`` resets it with a seed of
+the backend's generator), and nothing is warmed up (highway-env starts with traffic flowing).
+highway-env keeps its simulation in the env object, not in the process, and one clip is
+recorded in one call, so any number of highway live envs run side by side in one process
+(the backend puts back the IDM class parameters that ``intersection`` changes process-wide
+before each clip); they take no part in the libsumo rule above.
 """
 
 from __future__ import annotations
@@ -70,6 +79,7 @@ def generator_config(cfg: EnvConfig) -> GeneratorConfig:
         gen = apply_preset(GeneratorConfig(), cfg.preset)
         gen = replace(
             gen,
+            backend=cfg.backend,
             n=cfg.clips_per_sim,
             frames=cfg.episode_frames,
             scenes_per_sim=cfg.clips_per_sim,
@@ -106,6 +116,7 @@ class LiveSource:
         self.net_file = self.map_dir / "net.net.xml"
         self.map_info, self.buildings = open_map(self.map_dir)
         self.ego = self.gen.camera.mode == "ego"
+        self.libsumo = self.gen.backend == "sumo"  # one simulation per process (see above)
         self.views = None if self.ego else static_views(self.net_file, self.gen)
         self.noise_desc = self.gen.noise.resolved()
         self.backend = None
@@ -115,6 +126,16 @@ class LiveSource:
         self.scenes = 0  # clips of the running simulation made into scenes (their scene ids)
         self.closed = False
 
+    def __getstate__(self) -> dict:
+        """The highway backend's state pickles; the map is reopened from its folder."""
+        if self.libsumo and self.backend is not None:
+            raise TypeError("a running libsumo simulation cannot be pickled or copied")
+        return {k: v for k, v in self.__dict__.items() if k not in ("map_info", "buildings")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.map_info, self.buildings = open_map(self.map_dir)
+
     # -- the simulation ----------------------------------------------------------------
     def restart(self, rng: np.random.Generator) -> None:
         """(Re)start the simulation with a seed drawn from ``rng`` and warm it up."""
@@ -122,7 +143,7 @@ class LiveSource:
         self._stop()
         if self.closed:
             raise LiveSimulationError("this live OST env is closed; make a new one")
-        other = _owner() if _owner is not None else None
+        other = _owner() if _owner is not None and self.libsumo else None
         if other is not None and other is not self and other.backend is not None:
             raise LiveSimulationError(ONE_PER_PROCESS)
         gen = replace(self.gen, seed=int(rng.integers(2**31 - 1)))
@@ -138,7 +159,8 @@ class LiveSource:
         except SimgenError as exc:
             raise LiveSimulationError(f"the live simulation did not start: {exc}") from None
         self.backend, self.sim_gen, self.clips, self.scenes = backend, gen, 0, 0
-        _owner = weakref.ref(self)
+        if self.libsumo:
+            _owner = weakref.ref(self)
         backend.warm_up(self.gen.traffic.warmup)
 
     def _stop(self) -> None:

@@ -123,7 +123,11 @@ def test_checkers_replay(env_id, dataset):
     check_both(flat.unwrapped, {})  # 1-D keys: no warning at all
 
 
-@pytest.mark.parametrize("env_id", IDS)
+# highway-env's episodes take ~7 s through the checkers' resets: slow (still run in CI)
+LIVE_IDS = [pytest.param(i, marks=pytest.mark.slow) if "Highway" in i else i for i in IDS]
+
+
+@pytest.mark.parametrize("env_id", LIVE_IDS)
 def test_checkers_live(env_id, cache):
     env = gym.make(env_id, config=live(cache))
     try:

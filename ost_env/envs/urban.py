@@ -207,7 +207,7 @@ class UrbanEnv(gym.Env):
 
     # -- pickling (replay envs; a live env holds a simulation) -----------------------------
     def __getstate__(self) -> dict[str, Any]:
-        if self.config.live and self._source is not None:
+        if self.config.live and self.config.backend == "sumo" and self._source is not None:
             raise TypeError(
                 "a live OST env cannot be pickled or copied (it holds this process's libsumo "
                 "simulation); pickle a replay env (config={'dataset': PATH}) or make a new one"
@@ -232,3 +232,11 @@ class CrossingNaturalEnv(UrbanEnv):
     """``OST-Crossing-natural-v0``: the fixed camera under the natural protocol."""
 
     variant = {"preset": "vifi", "protocol": "natural"}
+
+
+class OSTHighwayEnv(UrbanEnv):
+    """``OST-Highway-v0``: the ego car camera on simgen's highway-env backend (map
+    ``highway``; ``config={"map": "merge"}``, ``"roundabout"`` or ``"intersection"``), clips
+    of 15 s so that a live reset (one highway-env episode recorded) stays well under 1 s."""
+
+    variant = {"backend": "highway", "map": "highway", "episode_frames": 150}
