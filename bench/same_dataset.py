@@ -14,13 +14,14 @@ Prints one line per table and a verdict; exits 1 if anything differs.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from simgen.dataset.compare import compare_datasets
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO_FLAGS = ["--n", "1000", "--workers", "2"]  # as `make demo`, seed 0
@@ -38,27 +39,10 @@ def generate(tree: Path, out: Path, flags: list[str]) -> float:
     return time.perf_counter() - t0
 
 
-def shard_sums(root: Path) -> dict[str, dict[int, str]]:
-    manifest = json.loads((root / "manifest.json").read_text())
-    sums: dict[str, dict[int, str]] = {}
-    for rec in manifest["shards"]:
-        for table, f in rec["files"].items():
-            sums.setdefault(table, {})[rec["chunk"]] = f["sha256"]
-    return sums
-
-
 def compare(a: Path, b: Path) -> bool:
-    ma = json.loads((a / "manifest.json").read_text())
-    mb = json.loads((b / "manifest.json").read_text())
-    same = ma["config"] == mb["config"]
-    print(f"config     {'same' if same else 'DIFFERS'}")
-    sa, sb = shard_sums(a), shard_sums(b)
-    for table in sorted(set(sa) | set(sb)):
-        x, y = sa.get(table, {}), sb.get(table, {})
-        differ = sorted(c for c in set(x) | set(y) if x.get(c) != y.get(c))
-        print(f"{table:<10} {len(x)} vs {len(y)} shards, {len(differ)} differ")
-        same &= not differ
-    print("IDENTICAL" if same else "DIFFERENT")
+    """Print how datasets ``a`` and ``b`` differ (one line a table) and whether they do not."""
+    same, lines = compare_datasets(a, b)
+    print("\n".join(lines))
     return same
 
 

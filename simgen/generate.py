@@ -3,6 +3,8 @@
 Example::
 
     python -m simgen.generate --n 1000 --out data/sim --workers 2
+    python -m simgen.generate --n 100000 --out /shared/sim --ray auto
+    python -m simgen.generate --n 1000 --out data/sim --chunks 0:5   # one call of a job array
 """
 
 from __future__ import annotations
@@ -15,23 +17,19 @@ import os
 import sys
 import time
 from collections import Counter
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from simgen.backends.sumo_map import build_map, map_name
-from simgen.chunk import run_chunk
+from simgen.cluster import Task, run_pool, run_ray, run_serial, start_ray
 from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
-from simgen.dataset.files import write_json_atomic
-from simgen.dataset.manifest import MANIFEST
+from simgen.dataset.manifest import update_manifest
 from simgen.dataset.resume import clean_partial, prepare_out, verified_chunks
-from simgen.dataset.writer import write_shard
 from simgen.errors import SimgenError, cli_errors
-from simgen.maps import open_map
 from simgen.noise.spec import parse_noise_spec
-from simgen.report import chunk_stats, summary, totals
+from simgen.produce import make_map, map_dir_of, produce_chunk
+from simgen.report import summary, totals
+
+__all__ = ["generate", "main", "make_map", "map_dir_of", "parse_chunks", "produce_chunk"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -146,7 +144,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="camera egos in one simulation, each recording its own scenes from the same "
         "traffic (default 1)",
     )
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default 1)")
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run each simulation as a Ray task: auto (the cluster running here, else a local "
+        "one with every core) or a cluster's ADDRESS; needs the ray extra",
+    )
+    p.add_argument(
+        "--chunks",
+        default=None,
+        metavar="START:END",
+        help="make only simulations START to END-1 (of --n / --scenes-per-sim), for job arrays: "
+        "calls with the same flags into one --out make one dataset, even at once",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -235,72 +247,42 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         cfg = replace(cfg, noise=parse_noise_spec(a.noise))
     for item in a.set:
         cfg = apply_setting(cfg, item)
-    if a.workers < 1:
+    if a.workers is not None and a.workers < 1:
         raise SimgenError(f"--workers must be at least 1, got {a.workers}")
+    if a.workers is not None and a.ray is not None:
+        raise SimgenError(
+            "--ray and --workers contradict each other (Ray runs one task per CPU of its "
+            "cluster); drop --workers"
+        )
     if a.resume and a.overwrite:
         raise SimgenError("--resume and --overwrite contradict each other; pass one of them")
     return cfg.validate()
 
 
-# -- worker side ----------------------------------------------------------------------
-_map_cache: dict[str, Any] = {}
-
-
-def produce_chunk(
-    cfg_dict: dict[str, Any], chunk: int, out: str, progress: Any = None
-) -> dict[str, Any]:
-    """Simulate one chunk and write its shard (runs in a worker process).
-
-    ``progress`` receives the chunk index after each scene: a queue (``put``) from a worker
-    process, or a callable in-process.
-    """
-    cfg = GeneratorConfig.from_dict(cfg_dict)
-    map_dir = Path(out) / map_dir_of(cfg)
-    if str(map_dir) not in _map_cache:
-        _map_cache[str(map_dir)] = open_map(map_dir)
-    info, buildings = _map_cache[str(map_dir)]
-    if progress is None:
-        on_scene = None
-    elif callable(progress):
-        on_scene = lambda: progress(chunk)  # noqa: E731
-    else:
-        on_scene = lambda: progress.put(chunk)  # noqa: E731
-    skipped: Counter = Counter()
-    scenes = run_chunk(
-        cfg, chunk, map_dir, info, buildings, on_scene=on_scene, work_dir=Path(out), skipped=skipped
-    )
-    record = write_shard(Path(out), chunk, scenes)
-    record["stats"] = chunk_stats(scenes, skipped, cfg.windows)
-    return record
-
-
-def map_dir_of(cfg: GeneratorConfig) -> str:
-    """The map folder of a run, relative to the dataset (recorded in the manifest)."""
-    if cfg.backend == "highway":
-        return f"maps/highway-{cfg.map.kind}-s{cfg.seed}"
-    return f"maps/{map_name(**asdict(cfg.map))}-s{cfg.seed}"
-
-
-def make_map(cfg: GeneratorConfig, root: Path) -> Path:
-    """Build the run's map (if not there yet) into dataset folder ``root``; returns its folder."""
-    if cfg.backend == "highway":
-        from simgen.backends.highway_road import build_highway_map
-
-        m = cfg.map
-        return build_highway_map(
-            Path(root) / map_dir_of(cfg),
-            cfg.seed,
-            kind=m.kind,
-            lat0=m.lat0,
-            lon0=m.lon0,
-            buildings=asdict(cfg.buildings),
+def parse_chunks(text: str | None, n_chunks: int) -> range | None:
+    """``--chunks START:END`` as the range of chunk indices (END exclusive; either may be
+    left out, as in a Python slice), checked against the run's ``n_chunks``."""
+    if text is None:
+        return None
+    start, colon, end = text.partition(":")
+    try:
+        lo = int(start) if start.strip() else 0
+        hi = int(end) if end.strip() else n_chunks
+    except ValueError:
+        lo = hi = -1
+    if not colon or lo < 0 or hi < 0:
+        raise SimgenError(
+            f"--chunks {text!r} is not START:END (simulation indices from 0, END exclusive); "
+            "e.g. --chunks 0:5"
         )
-    return build_map(
-        Path(root) / map_dir_of(cfg),
-        cfg.seed,
-        **asdict(cfg.map),
-        buildings=asdict(cfg.buildings),
-    )
+    if hi > n_chunks or lo >= n_chunks:
+        raise SimgenError(
+            f"--chunks {text} is out of range: this run has {n_chunks} simulations "
+            f"(--n / --scenes-per-sim), so use START:END within 0:{n_chunks}"
+        )
+    if hi <= lo:
+        raise SimgenError(f"--chunks {text} is empty; END must be greater than START")
+    return range(lo, hi)
 
 
 # -- driver ---------------------------------------------------------------------------
@@ -311,82 +293,99 @@ def generate(
     resume: bool = False,
     overwrite: bool = False,
     progress: bool = True,
+    chunks: range | None = None,
+    ray: str | None = None,
+    task: Task | None = None,
 ) -> dict[str, Any]:
-    """Generate (or finish) the dataset ``out``; returns the final manifest."""
+    """Generate (or finish) the dataset ``out``, or only its chunks ``chunks``; returns the
+    manifest (of the whole dataset: complete once every chunk is there, whoever made it).
+
+    ``ray``: run the chunks as Ray tasks (``--ray ADDRESS``, see :mod:`simgen.cluster`)
+    instead of ``workers`` processes. ``task`` replaces :func:`produce_chunk` (tests).
+    """
     from tqdm import tqdm
 
     out = Path(out)
-    manifest = prepare_out(out, cfg, map_dir_of(cfg), resume, overwrite)
-    done = verified_chunks(out, manifest)
-    clean_partial(out, done)
+    task = produce_chunk if task is None else task
+    span = range(cfg.n_chunks) if chunks is None else chunks
+    header = prepare_out(out, cfg, map_dir_of(cfg), resume, overwrite, chunked=chunks is not None)
+    done = verified_chunks(out, span)
+    clean_partial(out, done, span, everything=chunks is None)
     make_map(cfg, out)
-    todo = [c for c in range(cfg.n_chunks) if c not in done]
-    if todo:  # a resumed dataset whose shards were found bad is incomplete until repaired
-        manifest["complete"] = False
-    write_json_atomic(out / MANIFEST, manifest)
-    cfg_dict = cfg.to_dict()
+    cache: dict[str, Any] = {}
+
+    def add_usable(manifest: dict[str, Any]) -> None:
+        manifest["usable"] = totals(manifest)["usable"]
+
+    update_manifest(out, header, add_usable, cache)
+    todo = [c for c in span if c not in done]
     bar = tqdm(
-        total=cfg.n,
+        total=sum(len(cfg.chunk_scenes(c)) for c in span),
         initial=sum(len(cfg.chunk_scenes(c)) for c in done),
         unit="scene",
         disable=not progress,
         desc="simulating",
         file=sys.stderr,
     )
-
     reported: Counter = Counter()  # scenes counted so far, by chunk
 
-    def tick(chunk: int) -> None:
-        reported[chunk] += 1
-        bar.update(1)
+    def tick(chunk: int, made: int | None) -> None:
+        made = reported[chunk] + 1 if made is None else made
+        if made > reported[chunk]:
+            bar.update(made - reported[chunk])
+            reported[chunk] = made
 
     def finish(record: dict[str, Any]) -> None:
-        manifest["shards"].append(record)
-        manifest["shards"].sort(key=lambda r: r["chunk"])
-        write_json_atomic(out / MANIFEST, manifest)
+        update_manifest(out, header, add_usable, cache)
         bar.update(len(record["scene_ids"]) - reported[record["chunk"]])
         reported[record["chunk"]] = len(record["scene_ids"])
 
+    started = False
     try:
-        if workers == 1 or len(todo) <= 1:
-            for c in todo:
-                finish(produce_chunk(cfg_dict, c, str(out), progress=tick))
+        if ray is not None and todo:
+            started, seconds = start_ray(ray)
+            if seconds and progress:
+                bar.write(f"Ray started in {seconds:.1f} s", file=sys.stderr)
+            run_ray(task, cfg.to_dict(), todo, str(out.absolute()), tick, finish)
+        elif (workers or 1) == 1 or len(todo) <= 1:
+            run_serial(task, cfg.to_dict(), todo, str(out), tick, finish)
         else:
-            ctx = get_context("spawn")
-            with (
-                ctx.Manager() as manager,
-                ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool,
-            ):
-                queue = manager.Queue()
-                pending = {pool.submit(produce_chunk, cfg_dict, c, str(out), queue) for c in todo}
-                while pending:
-                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                    while not queue.empty():
-                        tick(queue.get_nowait())
-                    for fut in finished:
-                        finish(fut.result())
+            run_pool(task, cfg.to_dict(), todo, str(out), tick, finish, workers)
     finally:
         bar.close()
-    manifest["complete"] = True
-    manifest["usable"] = totals(manifest)["usable"]
-    write_json_atomic(out / MANIFEST, manifest)
-    return manifest
+        if started:
+            import ray as ray_module
+
+            ray_module.shutdown()
+    return update_manifest(out, header, add_usable, cache)
 
 
 @cli_errors
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cfg = config_from_args(args)
+    chunks = parse_chunks(args.chunks, cfg.n_chunks)
     t0 = time.perf_counter()
     manifest = generate(
         cfg,
         args.out,
-        workers=args.workers,
+        workers=args.workers or 1,
         resume=args.resume,
         overwrite=args.overwrite,
         progress=not args.quiet,
+        chunks=chunks,
+        ray=args.ray,
     )
-    print(summary(manifest, time.perf_counter() - t0, args.out))
+    if chunks is None:
+        print(summary(manifest, time.perf_counter() - t0, args.out))
+        return 0
+    mine = [r for r in manifest["shards"] if r["chunk"] in chunks]
+    print(summary({**manifest, "shards": mine}, time.perf_counter() - t0, args.out))
+    state = "complete" if manifest["complete"] else "complete once every simulation is made"
+    print(
+        f"chunks    {chunks.start}:{chunks.stop} of {cfg.n_chunks} simulations; the dataset has "
+        f"{len(manifest['shards'])} ({state})"
+    )
     return 0
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -83,9 +85,29 @@ def atomic_write(final: Path, write: Callable[[Path], None]) -> None:
 
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` atomically. The temporary name is this process's
+    own (``.NAME.PID-RANDOM.tmp``), so that several processes (``--chunks`` calls, Ray
+    tasks) may replace the same file at once: each rename installs one complete file."""
+    path = Path(path)
     text = json.dumps(data, indent=1, sort_keys=True) + "\n"
-    atomic_write(path, lambda tmp: tmp.write_text(text))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        tmp.write_text(text)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
 
 
 def shard_name(chunk: int) -> str:
     return f"part-{chunk:05d}.parquet"
+
+
+_CHUNK_OF = re.compile(r"^\.?(?:part|chunk)-(\d+)\.")
+
+
+def chunk_of(name: str) -> int | None:
+    """The chunk a dataset file belongs to, from its name (a shard ``part-00012.parquet``,
+    a record ``chunk-00012.json`` or either's temporary name), or None for another file."""
+    m = _CHUNK_OF.match(name)
+    return int(m.group(1)) if m else None

@@ -1,0 +1,171 @@
+"""Running a dataset's chunks: in this process, in a local process pool (``--workers``), or
+as tasks on a Ray cluster (``--ray``).
+
+Every runner calls ``task(cfg_dict, chunk, out, progress)`` (``simgen.generate.produce_chunk``)
+once per chunk; the task simulates the chunk and writes its shard and record itself, so
+the driver only counts scenes and reassembles the manifest as chunks finish. A chunk's
+content depends only on the config and its index, so every runner gives the same dataset.
+
+Ray is optional (``pip install -e ".[ray]"``). ``--ray auto`` connects to the cluster that
+``ray start`` runs on this machine (or that ``RAY_ADDRESS`` names) and otherwise starts a
+local one with every core; ``--ray ADDRESS`` connects to that cluster. A task whose worker
+process dies is run again (``max_retries``), a task that raises is not: a
+:class:`SimgenError` is the user's to fix. On a cluster, ``--out`` must be a folder every
+node sees at the same path, and every node must have the same simgen installed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import logging
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from typing import Any
+
+from simgen.errors import SimgenError
+
+Task = Callable[[dict[str, Any], int, str, Any], dict[str, Any]]
+Tick = Callable[[int, int | None], None]  # (chunk, scenes made so far in it, or None: one more)
+Finish = Callable[[dict[str, Any]], None]
+
+RAY_INSTALL = (
+    '--ray needs Ray, which is not installed; pip install "ost-sim[ray]" '
+    '(from a checkout: pip install -e ".[ray]")'
+)
+MAX_RETRIES = 3  # runs of a chunk whose worker process died, beyond the first
+
+
+def run_serial(
+    task: Task, cfg_dict: dict, todo: Sequence[int], out: str, tick: Tick, finish: Finish
+):
+    """Run the chunks one after another in this process."""
+    for c in todo:
+        finish(task(cfg_dict, c, out, lambda chunk: tick(chunk, None)))
+
+
+def run_pool(
+    task: Task,
+    cfg_dict: dict,
+    todo: Sequence[int],
+    out: str,
+    tick: Tick,
+    finish: Finish,
+    workers: int,
+) -> None:
+    """Run the chunks in ``workers`` spawned processes; progress comes back through a queue."""
+    ctx = get_context("spawn")
+    with (
+        ctx.Manager() as manager,
+        ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool,
+    ):
+        queue = manager.Queue()
+        pending = {pool.submit(task, cfg_dict, c, out, queue) for c in todo}
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                tick(queue.get_nowait(), None)
+            for fut in finished:
+                finish(fut.result())
+
+
+# -- Ray ----------------------------------------------------------------------------------
+def ray_available() -> bool:
+    try:
+        return importlib.util.find_spec("ray") is not None
+    except ValueError:  # sys.modules["ray"] is None: treated as absent
+        return False
+
+
+def start_ray(address: str) -> tuple[bool, float]:
+    """Connect to (or start) Ray for ``--ray ADDRESS``; returns (whether this call started
+    the connection, and so must shut it down; seconds it took). An already initialised Ray
+    (``ray.init`` called by the caller) is used as it is."""
+    if not ray_available():
+        raise SimgenError(RAY_INSTALL)
+    import ray
+
+    if ray.is_initialized():
+        return False, 0.0
+    quiet = dict(log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
+    t0 = time.perf_counter()
+    try:
+        if address == "auto":
+            try:
+                ray.init(address="auto", **quiet)
+            except ConnectionError:  # no cluster running here: start a local one
+                ray.init(include_dashboard=False, **quiet)
+        else:
+            ray.init(address=address, **quiet)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SimgenError(
+            f"cannot reach the Ray cluster at --ray {address} ({first}); start it with "
+            "`ray start --head` or pass --ray auto for a local one"
+        ) from None
+    return True, time.perf_counter() - t0
+
+
+def _progress_actor():
+    import ray
+
+    @ray.remote(num_cpus=0)
+    class Progress:
+        """Scenes made so far, by chunk, as tasks report them (read by the driver)."""
+
+        def __init__(self) -> None:
+            self.seen: dict[int, int] = {}
+
+        def tick(self, chunk: int, made: int) -> None:
+            self.seen[chunk] = max(self.seen.get(chunk, 0), made)
+
+        def drain(self) -> dict[int, int]:
+            out, self.seen = self.seen, {}
+            return out
+
+    return Progress.remote()
+
+
+def _ray_task(task: Task, cfg_dict: dict, chunk: int, out: str, progress: Any) -> dict[str, Any]:
+    """One chunk in a Ray worker; each scene made is sent to the progress actor (a retried
+    chunk counts from zero again, and the driver keeps the highest count)."""
+    made = itertools.count(1)
+    return task(cfg_dict, chunk, out, lambda c: progress.tick.remote(c, next(made)))
+
+
+def run_ray(
+    task: Task, cfg_dict: dict, todo: Sequence[int], out: str, tick: Tick, finish: Finish
+) -> None:
+    """Run each chunk as a Ray task (one CPU each) on the Ray that :func:`start_ray` set
+    up; records are handed to ``finish`` as tasks end, in any order."""
+    import ray
+    from ray.exceptions import RayError, RayTaskError
+
+    remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_ray_task)
+    progress = _progress_actor()
+    chunk_of = {remote.remote(task, cfg_dict, c, out, progress): c for c in todo}
+    pending = list(chunk_of)
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1, timeout=0.2)
+            for chunk, made in ray.get(progress.drain.remote()).items():
+                tick(chunk, made)
+            for ref in done:
+                try:
+                    record = ray.get(ref)
+                except RayTaskError as exc:
+                    if isinstance(exc.cause, SimgenError):
+                        raise SimgenError(str(exc.cause)) from None
+                    raise exc.as_instanceof_cause() from None
+                except RayError as exc:  # the worker died on every try, or the node went away
+                    raise SimgenError(
+                        f"Ray lost chunk {chunk_of[ref]} {MAX_RETRIES + 1} times "
+                        f"({type(exc).__name__}); finished chunks are kept, rerun with --resume"
+                    ) from None
+                finish(record)
+    finally:
+        for ref in pending:  # after an error or Ctrl-C: the rest are not wanted
+            ray.cancel(ref, force=True)
+        ray.kill(progress)
