@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	# The CPU wheel first: an open torch range would pull a multi-GB CUDA build.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[model,dev]"
+	$(PY) -m pip install -q -e ".[model,dev,ray]"
 	touch $(STAMP)
 
 install: $(STAMP)
