@@ -3,9 +3,19 @@
     python -m model.train --data sim:data/sim --model ost --epochs 20 --out runs/ost
     python -m model.train --data jrdb:jrdb.pkl --init runs/ost/best.pt --epochs 5 --out runs/ft
     python -m model.train --data sim:data/sim --model ost --epochs 40 --out runs/ost --resume
+    torchrun --nproc_per_node 2 -m model.train --data sim:data/sim --epochs 20 --out runs/ddp
 
 Writes ``OUT/last.pt`` after every epoch, ``OUT/best.pt`` when the validation loss is the
 lowest so far (both carry their configs, :mod:`model.checkpoint`) and ``OUT/log.csv``.
+
+``--stream`` reads a sim dataset shard by shard with a bounded shuffle buffer
+(:mod:`model.stream`) instead of keeping every window in memory; ``auto`` (the default)
+streams when the in-memory estimate exceeds half the available memory, or under
+``torchrun``. Under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in
+DistributedDataParallel (gloo on CPU, nccl on CUDA); each rank reads its own shards (or,
+with ``--stream off``, its share of the windows through a DistributedSampler) for the same
+number of steps, only rank 0 validates and writes checkpoints and the log, and each rank
+writes what it read in the last epoch to ``OUT/stream/rank-R.json``.
 """
 
 from __future__ import annotations
@@ -13,6 +23,8 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import json
+import os
 import random
 import sys
 import time
@@ -29,6 +41,7 @@ from model.data import Collate, DataConfig, open_data
 from model.errors import DataError
 from model.evaluation import evaluate
 from model.objective import losses
+from model.stream import StreamConfig, StreamWindows, dist_info, open_stream, want_stream
 from simgen.errors import cli_errors
 
 
@@ -48,6 +61,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", help="cpu, cuda or auto (cuda when present)")
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument(
+        "--stream", default="auto",
+        help="sim: on (read shard by shard, bounded memory), off (all windows in memory) or "
+        "auto (on under torchrun or when the in-memory estimate exceeds half the free RAM)",
+    )  # fmt: skip
+    p.add_argument("--buffer", type=int, default=1024, help="--stream: shuffle buffer, windows")
     p.add_argument("--protocol", default="masked", help="sim: masked (the paper's) or natural")
     p.add_argument("--t-obs", type=int, default=100, help="observed frames")
     p.add_argument("--t-pred", type=int, default=100, help="predicted frames")
@@ -80,12 +99,46 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def loader(ds, batch_size: int, t_obs: int, shuffle: bool, seed: int, workers: int):
+def loader(ds, batch_size: int, t_obs: int, shuffle: bool, seed: int, workers: int, sampler=None):
+    """A DataLoader of :class:`~model.data.Batch`; a :class:`StreamWindows` shuffles itself."""
+    stream = isinstance(ds, StreamWindows)
     g = torch.Generator().manual_seed(seed)
     return torch.utils.data.DataLoader(
-        ds, batch_size=batch_size, shuffle=shuffle, collate_fn=Collate(t_obs),
-        generator=g, num_workers=workers,
+        ds, batch_size=batch_size, shuffle=shuffle and not stream and sampler is None,
+        sampler=sampler, collate_fn=Collate(t_obs), generator=None if stream else g,
+        num_workers=workers,
     )  # fmt: skip
+
+
+def init_distributed(device: torch.device) -> tuple[int, int, torch.device]:
+    """(rank, world size, this rank's device): under ``torchrun`` (``WORLD_SIZE`` > 1) the
+    process group is initialised from the environment (gloo on CPU, nccl on CUDA, each rank
+    on GPU ``LOCAL_RANK``); else (0, 1, ``device``)."""
+    world = int(os.environ.get("WORLD_SIZE", 1))
+    if world <= 1:
+        return 0, 1, device
+    if device.type == "cuda":
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        torch.cuda.set_device(device)
+    backend = "nccl" if device.type == "cuda" else "gloo"
+    torch.distributed.init_process_group(backend)
+    rank, world = dist_info()
+    return rank, world, device
+
+
+def read_log(out: Path, rank: int, world: int, epoch: int, ds, keys: set) -> None:
+    """``OUT/stream/rank-R.json``: the windows this rank took in ``epoch`` (a count), their
+    scenes and the shard chunks those lie in (from the manifest)."""
+    scenes = sorted({int(k[0]) for k in keys})
+    index = ds.index
+    where = {int(s): int(r["chunk"]) for r in index.dataset.shards for s in r["scene_ids"]}
+    blob = {
+        "rank": rank, "world_size": world, "epoch": epoch, "windows": len(keys),
+        "stream": isinstance(ds, StreamWindows), "scenes": scenes,
+        "shards": sorted({where[s] for s in scenes}),
+    }  # fmt: skip
+    (out / "stream").mkdir(parents=True, exist_ok=True)
+    (out / "stream" / f"rank-{rank}.json").write_text(json.dumps(blob))
 
 
 def setup(args: argparse.Namespace):
@@ -118,20 +171,57 @@ def setup(args: argparse.Namespace):
     return model, data_cfg, None
 
 
+def open_splits(args, data_cfg: DataConfig, world: int):
+    """(train, valid) datasets: streamed (:mod:`model.stream`) or in memory, as ``--stream``
+    says; a streamed valid set is read whole, in order, by the one rank that validates."""
+    train_ds = open_data(data_cfg, "train")
+    if len(train_ds) == 0:
+        raise DataError(f"{args.data} has no training windows")
+    if not want_stream(args.stream, data_cfg, train_ds, world):
+        return train_ds, open_data(data_cfg, "valid")
+    cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
+    train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame)
+    plain = dataclasses.replace(cfg, shuffle=False, even=False)
+    return train, open_stream(data_cfg, "valid", plain, rank=0, world_size=1)
+
+
+def steps_per_epoch(ds, batch_size: int, workers: int) -> int | None:
+    """Batches every rank takes in one epoch of a stream (workers batch their own windows)."""
+    if not isinstance(ds, StreamWindows):
+        return None
+    counts = ds.counts(workers)
+    W = max(1, workers)
+    rank, _ = ds.ranks()
+    return sum(-(-n // batch_size) for n in counts[rank * W : (rank + 1) * W])
+
+
 @cli_errors
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     seed_everything(args.seed)
-    device = pick_device(args.device)
+    rank, world, device = init_distributed(pick_device(args.device))
+    try:
+        return train(args, rank, world, device)
+    finally:
+        if world > 1:
+            torch.distributed.destroy_process_group()
+
+
+def train(args: argparse.Namespace, rank: int, world: int, device: torch.device) -> int:
+    """Train as ``args`` say on this rank of ``world`` (rank 0 validates and writes)."""
     model, data_cfg, resumed = setup(args)
     model.to(device)
-    train_ds, valid_ds = open_data(data_cfg, "train"), open_data(data_cfg, "valid")
-    if len(train_ds) == 0:
-        raise DataError(f"{args.data} has no training windows")
+    train_ds, valid_ds = open_splits(args, data_cfg, world)
     To = data_cfg.t_obs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     params = [p for p in model.parameters() if p.requires_grad]
+    net = model
+    if world > 1 and params:
+        ids = [device.index] if device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=ids, find_unused_parameters=True
+        )
     opt = torch.optim.Adam(params, lr=args.lr, weight_decay=args.weight_decay) if params else None
     epoch, step, best, history = 0, 0, float("inf"), []
     if resumed is not None:
@@ -142,18 +232,34 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_rng_state(resumed["rng"])
     amp = args.amp and device.type == "cuda"
     log_path = out / "log.csv"
+    quiet = args.quiet or rank > 0
+    sampler = None
+    if world > 1 and not isinstance(train_ds, StreamWindows):
+        sampler = torch.utils.data.DistributedSampler(
+            train_ds, world, rank, shuffle=True, seed=args.seed, drop_last=True
+        )
     while epoch < args.epochs and (args.max_steps is None or step < args.max_steps):
-        model.train()
-        train = loader(train_ds, args.batch_size, To, True, args.seed + epoch, args.workers)
+        net.train()
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        if isinstance(train_ds, StreamWindows):
+            train_ds.set_epoch(epoch)
+        seed = args.seed + epoch
+        train = loader(train_ds, args.batch_size, To, True, seed, args.workers, sampler)
+        n_steps = steps_per_epoch(train_ds, args.batch_size, args.workers)
         sums, n_win, t_train = {"loss": 0.0, "denoise": 0.0, "pred": 0.0}, 0, 0.0
-        bar = tqdm(train, desc=f"epoch {epoch + 1}/{args.epochs}", disable=args.quiet, leave=False)
-        for b in bar:
+        keys: set[tuple[int, int]] = set()
+        bar = tqdm(train, desc=f"epoch {epoch + 1}/{args.epochs}", disable=quiet, leave=False)
+        for k, b in enumerate(bar):
             if args.max_steps is not None and step >= args.max_steps:
                 break
+            if n_steps is not None and k >= n_steps:
+                break
             t = time.perf_counter()
+            keys.update(map(tuple, b.key.tolist()))
             b = b.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-                parts = losses(model(b), b, world=model.cfg.world_loss)
+                parts = losses(net(b), b, world=model.cfg.world_loss)
             if opt is not None:
                 opt.zero_grad(set_to_none=True)
                 parts["loss"].backward()
@@ -162,45 +268,67 @@ def main(argv: list[str] | None = None) -> int:
             t_train += time.perf_counter() - t
             step += 1
             n_win += b.size
-            for k in sums:
-                sums[k] += float(parts[k].detach()) * b.size
+            for k2 in sums:
+                sums[k2] += float(parts[k2].detach()) * b.size
             bar.set_postfix(loss=f"{float(parts['loss'].detach()):.4f}")
         epoch += 1
-        valid = loader(valid_ds, args.batch_size, To, False, 0, args.workers)
-        scores = evaluate(model, valid, device) if len(valid_ds) else {"loss": float("nan")}
-        row = {
-            "epoch": epoch,
-            "step": step,
-            **{f"train_{k}": v / max(n_win, 1) for k, v in sums.items()},
-            "valid_loss": scores["loss"],
-            "valid_SUM_px2": scores.get("SUM", float("nan")),
-            "train_windows_per_s": n_win / t_train if t_train else float("nan"),
-        }
-        history.append(row)
-        with open(log_path, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(row))
-            w.writeheader()
-            w.writerows(history)
-        extra = {
-            "optimizer": opt.state_dict() if opt is not None else None,
-            "epoch": epoch, "step": step, "rng": torch.get_rng_state(), "history": history,
-        }  # fmt: skip
-        valid_loss = scores["loss"] if np.isfinite(scores["loss"]) else row["train_loss"]
-        if valid_loss <= best:
-            best = valid_loss
-            checkpoint.save(out / "best.pt", model, data_cfg, best=best, **extra)
-        checkpoint.save(out / "last.pt", model, data_cfg, best=best, **extra)
-        if not args.quiet:
-            print(
-                f"epoch {epoch}: train loss {row['train_loss']:.5f}  valid loss "
-                f"{row['valid_loss']:.5f}  valid SUM {row['valid_SUM_px2']:.1f} px^2  "
-                f"{row['train_windows_per_s']:.0f} windows/s",
-                file=sys.stderr,
-            )
-    if not (out / "best.pt").exists():  # nothing to train (e.g. --epochs reached already)
+        if world > 1:  # the epoch's sums over every rank
+            read_log(out, rank, world, epoch, train_ds, keys)
+            tot = torch.tensor([*sums.values(), n_win, t_train], dtype=torch.float64)
+            torch.distributed.all_reduce(tot)
+            sums = dict(zip(sums, tot[:3].tolist(), strict=True))
+            n_win, t_train = int(tot[3]), float(tot[4]) / world
+        if rank == 0:
+            best = finish_epoch(
+                args, model, opt, data_cfg, valid_ds, device, To, out, log_path,
+                (epoch, step, best, history), sums, n_win, t_train,
+            )  # fmt: skip
+        if world > 1:
+            torch.distributed.barrier()
+    if rank == 0 and not (out / "best.pt").exists():  # nothing to train (e.g. --epochs reached)
         checkpoint.save(out / "best.pt", model, data_cfg, best=best, epoch=epoch, step=step)
-    print(f"wrote {out / 'best.pt'} ({dataclasses.asdict(data_cfg)['spec']}, {step} steps)")
+    if rank == 0:
+        print(f"wrote {out / 'best.pt'} ({dataclasses.asdict(data_cfg)['spec']}, {step} steps)")
     return 0
+
+
+def finish_epoch(
+    args, model, opt, data_cfg, valid_ds, device, To, out, log_path, state, sums, n_win, t_train
+) -> float:
+    """Validate, log and checkpoint one finished epoch (rank 0); the best loss so far."""
+    epoch, step, best, history = state
+    valid = loader(valid_ds, args.batch_size, To, False, 0, args.workers)
+    scores = evaluate(model, valid, device) if len(valid_ds) else {"loss": float("nan")}
+    row = {
+        "epoch": epoch,
+        "step": step,
+        **{f"train_{k}": v / max(n_win, 1) for k, v in sums.items()},
+        "valid_loss": scores["loss"],
+        "valid_SUM_px2": scores.get("SUM", float("nan")),
+        "train_windows_per_s": n_win / t_train if t_train else float("nan"),
+    }
+    history.append(row)
+    with open(log_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        w.writeheader()
+        w.writerows(history)
+    extra = {
+        "optimizer": opt.state_dict() if opt is not None else None,
+        "epoch": epoch, "step": step, "rng": torch.get_rng_state(), "history": history,
+    }  # fmt: skip
+    valid_loss = scores["loss"] if np.isfinite(scores["loss"]) else row["train_loss"]
+    if valid_loss <= best:
+        best = valid_loss
+        checkpoint.save(out / "best.pt", model, data_cfg, best=best, **extra)
+    checkpoint.save(out / "last.pt", model, data_cfg, best=best, **extra)
+    if not args.quiet:
+        print(
+            f"epoch {epoch}: train loss {row['train_loss']:.5f}  valid loss "
+            f"{row['valid_loss']:.5f}  valid SUM {row['valid_SUM_px2']:.1f} px^2  "
+            f"{row['train_windows_per_s']:.0f} windows/s",
+            file=sys.stderr,
+        )
+    return best
 
 
 if __name__ == "__main__":
