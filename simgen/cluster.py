@@ -161,7 +161,7 @@ def run_ray(
                     raise exc.as_instanceof_cause() from None
                 except RayError as exc:  # the worker died on every try, or the node went away
                     raise SimgenError(
-                        f"Ray lost chunk {chunk_of[ref]} {MAX_RETRIES + 1} times "
+                        f"Ray lost chunk {chunk_of[ref]} on each of its {MAX_RETRIES + 1} tries "
                         f"({type(exc).__name__}); finished chunks are kept, rerun with --resume"
                     ) from None
                 finish(record)

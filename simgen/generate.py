@@ -20,7 +20,15 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from simgen.cluster import Task, run_pool, run_ray, run_serial, start_ray
+from simgen.cluster import (
+    RAY_INSTALL,
+    Task,
+    ray_available,
+    run_pool,
+    run_ray,
+    run_serial,
+    start_ray,
+)
 from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
 from simgen.dataset.manifest import update_manifest
 from simgen.dataset.resume import clean_partial, prepare_out, verified_chunks
@@ -305,6 +313,8 @@ def generate(
     """
     from tqdm import tqdm
 
+    if ray is not None and not ray_available():
+        raise SimgenError(RAY_INSTALL)  # before anything is written
     out = Path(out)
     task = produce_chunk if task is None else task
     span = range(cfg.n_chunks) if chunks is None else chunks
