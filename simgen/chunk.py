@@ -2,6 +2,13 @@
 
 A chunk's content depends only on the generator config, the run seed and the chunk index,
 so a dataset is the same whatever the number of workers.
+
+With ``traffic.egos_per_sim`` K above 1 the simulation carries K cameras (K egos, or K
+fixed cameras at K distinct junctions) and records one clip for all of them at a time: the
+chunk's scene ids are dealt out to the cameras in turn (:func:`camera_scenes`: scene
+``start + j*K + k`` is camera ``k``'s ``j``-th), and each camera fills its own list in
+order, a dropped clip's scene id going to that camera's next clip, with a clip budget of its
+own. Recording stops once every camera has its scenes or has spent its budget.
 """
 
 from __future__ import annotations
@@ -62,8 +69,31 @@ def static_views(net_file: Path, cfg: GeneratorConfig) -> dict[str, list[np.ndar
 def chunk_junction(cfg: GeneratorConfig, chunk: int, junctions: list[str]) -> str:
     """The junction a fixed camera watches in chunk ``chunk`` (one per simulation, so that
     the focus traffic gathers there)."""
+    return chunk_junctions(cfg, chunk, junctions, 1)[0]
+
+
+def chunk_junctions(cfg: GeneratorConfig, chunk: int, junctions: list[str], k: int) -> list[str]:
+    """The ``k`` distinct junctions ``k`` fixed cameras watch in chunk ``chunk``, the first
+    one :func:`chunk_junction`'s; more cameras than junctions is refused."""
+    if k > len(junctions):
+        raise SimgenError(
+            f"--egos-per-sim {k} with --camera static needs {k} traffic-light junctions and "
+            f"the map has {len(junctions)}; lower --egos-per-sim or use a larger --map"
+        )
     rng = np.random.default_rng([seeds.sim_seed(cfg.seed, chunk), 0x7C])
-    return sorted(junctions)[int(rng.integers(len(junctions)))]
+    left = sorted(junctions)
+    picked = [left.pop(int(rng.integers(len(left))))]
+    while len(picked) < k:
+        picked.append(left.pop(int(rng.integers(len(left)))))
+    return picked
+
+
+def camera_scenes(cfg: GeneratorConfig, chunk: int) -> list[list[int]]:
+    """The scene ids of chunk ``chunk`` by camera: camera ``k`` of K (``egos_per_sim``)
+    makes scenes ``start + k``, ``start + k + K``, ... in that order."""
+    ids = list(cfg.chunk_scenes(chunk))
+    K = cfg.traffic.egos_per_sim
+    return [ids[k::K] for k in range(K)]
 
 
 def make_backend(
@@ -71,11 +101,12 @@ def make_backend(
     chunk: int,
     net_file: Path,
     work_dir: Path | None = None,
-    junction: str | None = None,
+    junction: str | list[str] | None = None,
 ) -> Backend:
     """The (not yet started) simulation of chunk ``chunk``: its traffic, seed and duration;
-    ``junction`` is the one a fixed camera watches (the focus traffic gathers there).
-    ``cfg.backend`` picks the simulator; highway-env is imported only for ``highway``."""
+    ``junction`` is the one a fixed camera watches (the focus traffic gathers there), or
+    the list of those the ``egos_per_sim`` fixed cameras watch. ``cfg.backend`` picks the
+    simulator; highway-env is imported only for ``highway``."""
     t = cfg.traffic
     if cfg.backend == "highway":
         from simgen.backends.highway import HighwayBackend
@@ -105,7 +136,7 @@ def make_backend(
     return SumoBackend(
         net_file,
         cfg.dt,
-        cfg.sim_duration(len(cfg.chunk_scenes(chunk))),
+        cfg.sim_duration(max(len(ids) for ids in camera_scenes(cfg, chunk))),
         seeds.sim_seed(cfg.seed, chunk),
         vehicle_rate=t.vehicle_rate,
         pedestrian_rate=t.pedestrian_rate,
@@ -115,6 +146,7 @@ def make_backend(
         ego_kind=t.ego_kind,
         focus=focus,
         work_dir=work_dir,
+        egos=t.egos_per_sim,
     )
 
 
@@ -155,64 +187,97 @@ def run_chunk(
     work_dir: Path | None = None,
     skipped: Counter | None = None,
 ) -> list[Scene]:
-    """Simulate chunk ``chunk`` and return its scenes; ``on_scene`` is called after each.
+    """Simulate chunk ``chunk`` and return its scenes by scene id; ``on_scene`` is called
+    after each.
 
-    Clips are recorded one after another; one whose ego camera is missing at some frame, or
-    (with ``cfg.min_usable``) that holds no usable window, is dropped and counted in
-    ``skipped`` by reason, and the next clip takes its scene id. After
-    ``cfg.clip_budget`` clips the chunk ends with what it has (counted too).
+    Clips are recorded one after another, for all the simulation's cameras at once (see
+    the module doc); one whose ego camera is missing at some frame, or (with
+    ``cfg.min_usable``) that holds no usable window, is dropped and counted in ``skipped``
+    by reason, and that camera's next clip takes its scene id. After ``cfg.clip_budget``
+    clips of its own a camera stops with what it has (counted too).
     ``work_dir`` holds the simulation's temporary files (see :class:`SumoBackend`).
     """
-    if cfg.traffic.egos_per_sim > 1:  # placeholder until the multi-ego backend lands
-        raise SimgenError("--egos-per-sim above 1 is not built yet; leave it at 1")
     skipped = Counter() if skipped is None else skipped
-    scene_ids = cfg.chunk_scenes(chunk)
     T = cfg.frames
+    K = cfg.traffic.egos_per_sim
     net_file = Path(map_dir) / "net.net.xml"
     ego = cfg.camera.mode == "ego"
-    views: list[np.ndarray] = []
-    junction = None
+    views: list[list[np.ndarray]] = [[] for _ in range(K)]
+    junctions: list[str] | None = None
     if not ego:
         by_junction = static_views(net_file, cfg)
-        junction = chunk_junction(cfg, chunk, list(by_junction))
-        views = by_junction[junction]
-    backend = make_backend(cfg, chunk, net_file, work_dir, junction)
+        junctions = chunk_junctions(cfg, chunk, list(by_junction), K)
+        views = [by_junction[j] for j in junctions]
+    backend = make_backend(
+        cfg, chunk, net_file, work_dir, junctions[0] if K == 1 and junctions else junctions
+    )
+    todo = camera_scenes(cfg, chunk)
+    budget = [cfg.clip_budget(len(ids)) for ids in todo]
     scenes: list[Scene] = []
     noise_desc = cfg.noise.resolved()
     backend.start()
     try:
         backend.warm_up(cfg.traffic.warmup)
-        todo = list(scene_ids)
-        for _ in range(cfg.clip_budget(len(todo))):
-            if not todo:
-                break
-            sid = todo[0]
-            sseed = seeds.scene_seed(cfg.seed, sid)
-            batch = backend.record(T)
-            pose = clip_pose(batch, cfg, views, np.random.default_rng(sseed))
-            if pose is None:
-                skipped["no camera"] += 1
-                continue
-            scene = build_scene(
-                sid,
-                sseed,
-                batch,
-                backend.agent_info,
-                pose,
-                cfg,
-                map_info,
-                buildings,
-                seeds.noise_seed(cfg.seed, sid),
-                noise_desc,
-            )
-            if cfg.min_usable and not count_usable(scene, cfg.min_usable, cfg.windows):
-                skipped["no usable window"] += 1
-                continue
-            todo.pop(0)
-            scenes.append(scene)
-            if on_scene is not None:
-                on_scene()
-        skipped["not made (clip budget spent)"] += len(todo)
+        while any(ids and left for ids, left in zip(todo, budget, strict=True)):
+            batches = backend.record_egos(T) if K > 1 else [backend.record(T)]
+            for k, batch in enumerate(batches):
+                if not todo[k] or not budget[k]:
+                    continue
+                budget[k] -= 1
+                scene = _clip_scene(
+                    cfg,
+                    todo[k][0],
+                    batch,
+                    backend,
+                    views[k],
+                    map_info,
+                    buildings,
+                    noise_desc,
+                    skipped,
+                )
+                if scene is None:
+                    continue
+                todo[k].pop(0)
+                scenes.append(scene)
+                if on_scene is not None:
+                    on_scene()
+        skipped["not made (clip budget spent)"] += sum(len(ids) for ids in todo)
     finally:
         backend.close()
-    return scenes
+    return sorted(scenes, key=lambda sc: sc.scene_id)
+
+
+def _clip_scene(
+    cfg: GeneratorConfig,
+    sid: int,
+    batch: FrameBatch,
+    backend: Backend,
+    views: list[np.ndarray],
+    map_info: MapInfo,
+    buildings: BuildingIndex | None,
+    noise_desc,
+    skipped: Counter,
+) -> Scene | None:
+    """Scene ``sid`` from one camera's clip, or None (counted in ``skipped``) if the clip
+    is dropped: no camera at some frame, or with ``cfg.min_usable`` no usable window."""
+    sseed = seeds.scene_seed(cfg.seed, sid)
+    pose = clip_pose(batch, cfg, views, np.random.default_rng(sseed))
+    if pose is None:
+        skipped["no camera"] += 1
+        return None
+    scene = build_scene(
+        sid,
+        sseed,
+        batch,
+        backend.agent_info,
+        pose,
+        cfg,
+        map_info,
+        buildings,
+        seeds.noise_seed(cfg.seed, sid),
+        noise_desc,
+    )
+    if cfg.min_usable and not count_usable(scene, cfg.min_usable, cfg.windows):
+        skipped["no usable window"] += 1
+        return None
+    return scene

@@ -199,6 +199,11 @@ class GeneratorConfig:
             1 <= t.egos_per_sim <= 16,
             f"--egos-per-sim must be in [1, 16], got {t.egos_per_sim}",
         )
+        need(
+            t.egos_per_sim == 1 or self.backend == "sumo",
+            f"--egos-per-sim {t.egos_per_sim} needs --backend sumo (a highway-env episode has "
+            "one ego); leave --egos-per-sim at 1 with --backend highway",
+        )
         shares = t.truck_share + t.bus_share + t.bicycle_share
         need(
             min(t.truck_share, t.bus_share, t.bicycle_share) >= 0 and shares <= 1,

@@ -5,6 +5,13 @@ origin and destination edges that allow the agent's class); SUMO routes each tri
 departs. The ego vehicle gets a new random destination whenever it nears the end of its
 route, so it drives for as long as the chunk lasts. Positions are converted from SUMO's
 front-bumper (or a person's nose) to the centre of the footprint.
+
+Several egos may share one simulation (``egos``, the generator's ``traffic.egos_per_sim``):
+each has its own id (:func:`ego_ids`), start, route and focus traffic, the simulation steps
+once per frame and the getters read every agent once per frame for all of them, and
+:meth:`SumoBackend.record_egos` returns one batch per ego. In ego ``k``'s batch the other
+camera cars are ordinary ``vehicle`` agents (:data:`EGO_SIZE`); other camera robots are left
+out (the scene contract has no robot type).
 """
 
 from __future__ import annotations
@@ -12,13 +19,15 @@ from __future__ import annotations
 import gc
 import itertools
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
-from simgen.backends.sumo_focus import Focus, Street
+from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view
+from simgen.backends.sumo_focus import FIRST_ID, Focus, Street
 from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
 from simgen.backends.sumo_robot import ROBOT_OFFSET, RobotEgo
@@ -38,7 +47,6 @@ EGO_CHECK_EVERY = 5  # steps between checks of the ego's route (0.5 s at 10 fps)
 EGO_OFFSET = EGO_SIZE[0] / 2  # m, front bumper -> footprint centre
 FOCUS_EVERY = 10  # steps between the focus's checks (1 s at 10 fps)
 LANE_CHANGE_S = 2.0  # s a lane change takes
-EGO_TARGET_TRIES = 6  # random destinations compared when the ego needs a new one
 
 _active: str | None = None  # the label of the simulation running in this process
 
@@ -66,8 +74,11 @@ class SumoBackend:
         ego_kind: ``vehicle`` (a car on the roads) or ``robot`` (a walking-speed person
             on sidewalks and crossings, :mod:`~simgen.backends.sumo_robot`).
         focus: keyword arguments of :class:`~simgen.backends.sumo_focus.Focus` (pedestrians,
-            escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``), or
-            None for background traffic only.
+            escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``: one
+            junction id, or a list of them for several fixed cameras, each with its own
+            focus traffic), or None for background traffic only.
+        egos: the cameras: egos in the simulation (with ``ego``), each with its own focus
+            traffic, or fixed cameras (one batch each from :meth:`record_egos`).
         work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
             on close; the system temp folder if None).
     """
@@ -87,6 +98,7 @@ class SumoBackend:
         ego_kind: str = "vehicle",
         focus: dict[str, Any] | None = None,
         work_dir: Path | None = None,
+        egos: int = 1,
     ):
         self.net_file = Path(net_file)
         self.work_dir = work_dir
@@ -101,9 +113,12 @@ class SumoBackend:
         self.with_ego = ego
         self.ego_speed = ego_speed
         self.ego_kind = ego_kind
-        self.robot: RobotEgo | None = None
+        self.ids = ego_ids(egos) if ego else []
+        self.n_cameras = egos
+        self.robots: list[RobotEgo] = []
+        self.cars: list[CarEgo] = []
         self.focus_args = focus
-        self.focus: Focus | None = None
+        self.foci: list[Focus] = []
         self.rng = np.random.default_rng([self.seed, 0x5E0])
         self._tmp: tempfile.TemporaryDirectory | None = None
         self._codes: dict[str, int] = {}
@@ -111,8 +126,6 @@ class SumoBackend:
         self._infos: dict[str, AgentInfo] = {}
         self._ego_edges: list[str] = class_edges(self.net_file)["passenger"]
         self._street = Street.of(str(self.net_file))
-        self._ego_route_len = 0
-        self._ego_count = 0
         self._steps = 0
         self.libsumo = None
 
@@ -178,23 +191,63 @@ class SumoBackend:
         _active = f"seed {self.seed}"
         self.libsumo = libsumo
         self._getters = fast_getters(libsumo)
-        if self.with_ego and self.ego_kind == "robot":
-            walkable = class_edges(self.net_file)["pedestrian"]
-            self.robot = RobotEgo(libsumo, self.rng, walkable, EGO, self.ego_speed)
-            self.robot.add()
-        elif self.with_ego:
-            self._add_ego()
+        self._add_egos()
         if self.focus_args is not None:
-            self.focus = Focus(
-                libsumo,
+            self._add_foci()
+
+    def _add_egos(self) -> None:
+        """Insert the egos, each starting on an edge no earlier ego started on."""
+        ls, starts = self.libsumo, set()
+        route_ids = itertools.count()
+        for eid in self.ids:
+            if self.ego_kind == "robot":
+                walkable = class_edges(self.net_file)["pedestrian"]
+                robot = RobotEgo(ls, self.rng, walkable, eid, self.ego_speed, set(starts))
+                robot.add()
+                self.robots.append(robot)
+                starts.add(robot.start_edge)
+            else:
+                edges, street = self._ego_edges, self._street
+                car = CarEgo(ls, self.rng, edges, street, eid, self.ego_speed, route_ids, starts)
+                car.add()
+                self.cars.append(car)
+                starts.add(car.start_edge)
+
+    def _add_foci(self) -> None:
+        """One :class:`Focus` per camera: per ego, or per junction a fixed camera watches;
+        their agents' numbers come from one counter."""
+        args = dict(self.focus_args)
+        spots = args.pop("junction", None)
+        if self.with_ego:
+            spots = [None] * len(self.ids)
+        elif not isinstance(spots, list):
+            spots = [spots]
+        numbers = itertools.count(FIRST_ID + 1)
+        for k, spot in enumerate(spots):
+            focus = Focus(
+                self.libsumo,
                 self.rng,
                 self._street,
                 class_edges(self.net_file)["pedestrian"],
                 self._ego_edges,
-                ego=EGO if self.with_ego else None,
-                walker=self.robot is not None,
-                **self.focus_args,
+                ego=self.ids[k] if self.with_ego else None,
+                junction=spot,
+                walker=bool(self.robots),
+                numbers=numbers,
+                others=None if len(spots) == 1 else self._others(k, spots),
+                **args,
             )
+            self.foci.append(focus)
+            if self.cars:
+                self.cars[k].on_new_route = focus.retarget
+
+    def _others(self, k: int, spots: list[str | None]) -> Callable[[], np.ndarray]:
+        """The points (n, 2) m of every camera but camera ``k``, as a function of now."""
+        if not self.with_ego:
+            xy = np.array([self._street.junction_xy[j] for i, j in enumerate(spots) if i != k])
+            return lambda: xy
+        alive, getter = self._getters[1::3] if self.robots else self._getters[0:3:2]
+        return camera_points([e for i, e in enumerate(self.ids) if i != k], alive, getter)
 
     def close(self) -> None:
         global _active
@@ -215,54 +268,6 @@ class SumoBackend:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # -- ego -------------------------------------------------------------------------
-    def _add_ego(self) -> None:
-        ls = self.libsumo
-        start = self._ego_edges[int(self.rng.integers(len(self._ego_edges)))]
-        rid = f"egoroute{self._ego_count}"
-        self._ego_count += 1
-        ls.route.add(rid, [start])
-        ls.vehicle.add(EGO, rid, typeID="egotype", departLane="best", departSpeed="max")
-        ls.vehicle.setMaxSpeed(EGO, self.ego_speed)
-        self._new_ego_target()
-
-    def _new_ego_target(self) -> None:
-        """A new destination for the ego, chosen among a few random ones as the route with
-        the fewest turns per edge (then the longest): it drives down streets the way a car
-        crossing town does, instead of turning at every block, which would sweep its
-        camera off everyone it was watching."""
-        ls = self.libsumo
-        best: tuple[float, int] | None = None
-        best_target = None
-        for _ in range(EGO_TARGET_TRIES):
-            target = self._ego_edges[int(self.rng.integers(len(self._ego_edges)))]
-            try:
-                ls.vehicle.changeTarget(EGO, target)
-            except ls.TraCIException:
-                continue
-            route = ls.vehicle.getRoute(EGO)
-            if len(route) < 3:
-                continue
-            score = (self._street.turns(route) / len(route), -len(route))
-            if best is None or score < best:
-                best, best_target = score, target
-        if best_target is not None:
-            ls.vehicle.changeTarget(EGO, best_target)
-        route = ls.vehicle.getRoute(EGO)
-        self._ego_route_len = len(route)
-        if self.focus is not None:
-            self.focus.retarget(route[-1])
-
-    def _keep_ego_driving(self, vids: tuple[str, ...]) -> None:
-        ls = self.libsumo
-        if EGO not in vids:
-            if EGO not in ls.simulation.getPendingVehicles():
-                self._add_ego()
-            return
-        route_index = self._getters[7]
-        if route_index(EGO) >= self._ego_route_len - 2:
-            self._new_ego_target()
-
     # -- stepping ----------------------------------------------------------------------
     def step(self) -> None:
         self.libsumo.simulationStep()
@@ -281,12 +286,15 @@ class SumoBackend:
         (ID lists read before it are then stale)."""
         self._steps += 1
         if self.with_ego and self._steps % ego_every == 0:
-            if self.robot is not None:
-                self.robot.keep_walking(self._getters[1]())
-            else:
-                self._keep_ego_driving(vids)
-        if self.focus is not None and self._steps % FOCUS_EVERY == 0:
-            self.focus.step()
+            if self.robots:
+                persons = self._getters[1]()
+                for robot in self.robots:
+                    robot.keep_walking(persons)
+            for car in self.cars:
+                car.keep_driving(vids, self._getters[7])
+        if self.foci and self._steps % FOCUS_EVERY == 0:
+            for focus in self.foci:
+                focus.step()
             return True
         return False
 
@@ -295,7 +303,9 @@ class SumoBackend:
         info = self._infos.get(agent_id)
         if info is None:
             kind = agent_id.rstrip("0123456789")
-            if kind == "ped":
+            if agent_id in self.ids and not self.robots:  # another camera car
+                typ, (length, width, height) = VTYPES["car"][0], EGO_SIZE
+            elif kind == "ped":
                 typ, length, width, height = PED
             elif kind in VTYPES:
                 typ, _, length, width, height, _ = VTYPES[kind]
@@ -318,7 +328,13 @@ class SumoBackend:
         return np.fromiter(map(lookup.__getitem__, ids), np.int64, len(ids))
 
     def record(self, n_frames: int) -> FrameBatch:
-        """Step ``n_frames`` times, reading every agent's position and angle after each step.
+        """Step ``n_frames`` times and return the first camera's batch (see
+        :meth:`record_egos`)."""
+        return self.record_egos(n_frames)[0]
+
+    def record_egos(self, n_frames: int) -> list[FrameBatch]:
+        """Step ``n_frames`` times, reading every agent's position and angle after each step;
+        one batch per camera (``egos``), all from the same steps and reads.
 
         This loop is the generator's hot path (one getter call per agent and frame for the
         position, one for the angle), so lookups are hoisted out of it and everything else
@@ -365,38 +381,33 @@ class SumoBackend:
         finally:
             if gc_was_enabled:
                 gc.enable()
-        xy_arr = xy_arr.reshape(M, 2)
-        ego = np.full((n_frames, 4), np.nan)
-        code = self._codes.get(EGO)
-        if code is not None:
-            mine = agent == code
-            if mine.any():
-                f, h = frame[mine], heading[mine]
-                back = EGO_OFFSET if self.robot is None else ROBOT_OFFSET
-                ego[f, 0] = xy_arr[mine, 0] - back * np.cos(h)
-                ego[f, 1] = xy_arr[mine, 1] - back * np.sin(h)
-                ego[f, 2] = 0.0
-                ego[f, 3] = h
-                keep = ~mine
-                frame, agent, xy_arr, heading = (
-                    frame[keep],
-                    agent[keep],
-                    xy_arr[keep],
-                    heading[keep],
-                )
-        return FrameBatch(
+        whole = FrameBatch(
             time=np.asarray(times, dtype=np.float64),
             frame=frame,
             agent=agent,
             ids=self._id_list,
-            xy=xy_arr,
+            xy=xy_arr.reshape(M, 2),
             heading=heading,
-            ego=ego,
+            ego=np.full((n_frames, 4), np.nan),
         )
+        if not self.ids:  # fixed cameras: they all see the same batch
+            return [whole] * self.n_cameras
+        codes = [self._codes.get(e) for e in self.ids]
+        back = EGO_OFFSET if not self.robots else ROBOT_OFFSET
+        # other camera robots are left out of every batch (the scenes have no robot type)
+        drop = [c for c in codes if c is not None] if self.robots and len(codes) > 1 else []
+        return [ego_view(whole, c, back, drop) for c in codes]
 
     def lonlat(self, x: float, y: float) -> tuple[float, float]:
         """SUMO's own geo conversion of a world point: (lon, lat) degrees."""
         return self.libsumo.simulation.convertGeo(x, y)
 
 
-__all__ = ["EGO", "SimulationRunning", "SumoBackend", "running_simulation", "write_trips"]
+__all__ = [
+    "EGO",
+    "SimulationRunning",
+    "SumoBackend",
+    "ego_ids",
+    "running_simulation",
+    "write_trips",
+]

@@ -24,6 +24,8 @@ traffic. Ids follow the trip file's pattern (``ped``/``car`` + digits) from
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -90,6 +92,11 @@ class Street:
         return int((d > np.radians(30)).sum())
 
 
+def _near(points: np.ndarray, xy: np.ndarray, reach: float) -> bool:
+    """Is ``xy`` (2,) within ``reach`` m of one of ``points`` (n, 2)?"""
+    return bool(len(points)) and bool((((points - xy) ** 2).sum(axis=1) <= reach * reach).any())
+
+
 def _heading(edge) -> float:
     (x0, y0), (x1, y1) = edge.getFromNode().getCoord()[:2], edge.getToNode().getCoord()[:2]
     return float(np.arctan2(y1 - y0, x1 - x0))
@@ -112,6 +119,12 @@ class Focus:
             persons count wherever they are within ``reach`` and start on its sidewalk
             ``ahead`` metres before or behind it, on the sidewalk across, or (``side_share``)
             at the nearest junction; it has no escorts.
+        numbers: the counter of new agents' numbers, shared by the foci of one simulation
+            (several cameras, ``traffic.egos_per_sim``) so that their ids never collide;
+            its own from :data:`FIRST_ID` + 1 if None.
+        others: the other cameras' points (n, 2) m, world frame, or None for one camera:
+            an own agent within ``reach`` of another camera is not removed (it would vanish
+            in that camera's view) but kept, uncounted, until it is far from every camera.
     """
 
     def __init__(
@@ -132,6 +145,8 @@ class Focus:
         ego: str | None = None,
         junction: str | None = None,
         walker: bool = False,
+        numbers: Iterator[int] | None = None,
+        others: Callable[[], np.ndarray] | None = None,
     ):
         self.ls, self.rng, self.street = ls, rng, street
         self.destinations, self.car_destinations = destinations, car_destinations
@@ -145,7 +160,8 @@ class Focus:
         self.cars: list[str] = []  # own cars alive
         self._escorting: set[str] = set()  # the cars that follow the ego's route
         self._escort_until: dict[str, float] = {}  # simulation time an escort leaves at
-        self._next = FIRST_ID
+        self._numbers = itertools.count(FIRST_ID + 1) if numbers is None else numbers
+        self.others = others
 
     # -- where the camera is -----------------------------------------------------------
     def _anchor(self) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -182,8 +198,7 @@ class Focus:
         return None
 
     def _ids(self, prefix: str) -> str:
-        self._next += 1
-        return f"{prefix}{self._next}"
+        return f"{prefix}{next(self._numbers)}"
 
     # -- the control step ----------------------------------------------------------------
     def step(self) -> None:
@@ -220,15 +235,18 @@ class Focus:
         """
         alive = set(domain.getIDList())
         owned, counted = [], 0
+        others = None if self.others is None else self.others()
         for a in ids:
             if a not in alive:
                 continue
-            d = np.asarray(domain.getPosition(a)) - point
+            xy = np.asarray(domain.getPosition(a))
+            d = xy - point
             along = np.inf if heading is None else float(d @ heading)
             dist = float(np.hypot(*d))
             if along < -BEHIND or dist > self.reach + GONE:
-                domain.remove(a)
-                continue
+                if others is None or not _near(others, xy, self.reach):
+                    domain.remove(a)
+                    continue
             owned.append(a)
             if dist <= self.reach and along >= 0.0:
                 counted += 1

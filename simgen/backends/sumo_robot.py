@@ -26,15 +26,27 @@ class RobotEgo:
 
     Args:
         ls: the running libsumo module; rng: the simulation's generator;
-        walkable: sorted ids of the normal edges persons may walk on.
+        walkable: sorted ids of the normal edges persons may walk on;
+        avoid: edges not to start on the first time (the other robots' starts).
     """
 
-    def __init__(self, ls, rng: np.random.Generator, walkable: list[str], pid: str, speed: float):
+    def __init__(
+        self,
+        ls,
+        rng: np.random.Generator,
+        walkable: list[str],
+        pid: str,
+        speed: float,
+        avoid: set[str] | frozenset[str] = frozenset(),
+    ):
         self.ls, self.rng, self.walkable, self.pid, self.speed = ls, rng, walkable, pid, speed
+        self.avoid = frozenset(avoid)
+        self.start_edge: str | None = None
         self._typed = False
 
     def _type(self) -> None:
-        if self._typed:
+        if self._typed or ROBOT_TYPE in self.ls.vehicletype.getIDList():
+            self._typed = True
             return
         vt = self.ls.vehicletype
         vt.copy("DEFAULT_PEDTYPE", ROBOT_TYPE)
@@ -67,6 +79,8 @@ class RobotEgo:
         ls = self.ls
         for _ in range(WALK_TRIES):
             edge = self.walkable[int(self.rng.integers(len(self.walkable)))]
+            if self.start_edge is None and edge in self.avoid:
+                continue  # the first start: not where another robot starts
             pos = float(self.rng.uniform(0.2, 0.8)) * ls.lane.getLength(f"{edge}_0")
             stages = self._stages(edge, pos)
             if stages is None:
@@ -78,6 +92,8 @@ class RobotEgo:
             for st in stages:
                 ls.person.appendStage(self.pid, st)
             ls.person.setSpeed(self.pid, self.speed)
+            if self.start_edge is None:
+                self.start_edge = edge
             return
 
     def keep_walking(self, persons: tuple[str, ...]) -> None:
