@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import logging
+import socket
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -89,6 +90,8 @@ def start_ray(address: str) -> tuple[bool, float]:
 
     if ray.is_initialized():
         return False, 0.0
+    if address != "auto":
+        check_address(address)
     quiet = dict(log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
     t0 = time.perf_counter()
     try:
@@ -106,6 +109,25 @@ def start_ray(address: str) -> tuple[bool, float]:
             "`ray start --head` or pass --ray auto for a local one"
         ) from None
     return True, time.perf_counter() - t0
+
+
+def check_address(address: str, timeout: float = 5.0) -> None:
+    """Refuse a ``--ray`` that is neither ``auto`` nor a ``HOST:PORT``, or a ``HOST:PORT`` (or ``ray://HOST:PORT``) that takes no connection, at once:
+    ``ray.init`` would retry an unreachable address for minutes."""
+    if address == "auto":
+        return
+    host, _, port = address.split("://")[-1].rpartition(":")
+    if not host or not port.isdigit():
+        raise SimgenError(
+            f"--ray {address} is not auto or HOST:PORT (e.g. --ray 10.0.0.5:6379, the head node's)"
+        )
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise SimgenError(
+            f"cannot reach the Ray cluster at --ray {address} ({exc.strerror or exc}); start it "
+            "with `ray start --head` or pass --ray auto for a local one"
+        ) from None
 
 
 def _progress_actor():

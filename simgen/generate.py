@@ -23,6 +23,7 @@ from typing import Any
 from simgen.cluster import (
     RAY_INSTALL,
     Task,
+    check_address,
     ray_available,
     run_pool,
     run_ray,
@@ -313,8 +314,10 @@ def generate(
     """
     from tqdm import tqdm
 
-    if ray is not None and not ray_available():
-        raise SimgenError(RAY_INSTALL)  # before anything is written
+    if ray is not None:  # before anything is written
+        if not ray_available():
+            raise SimgenError(RAY_INSTALL)
+        check_address(ray)
     out = Path(out)
     task = produce_chunk if task is None else task
     span = range(cfg.n_chunks) if chunks is None else chunks

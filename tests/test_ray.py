@@ -182,3 +182,18 @@ def test_ray_and_workers_together_are_refused(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--ray and --workers contradict" in err[0], err
     assert not (tmp_path / "ds").exists()
+
+
+@needs_ray
+@pytest.mark.parametrize(
+    ("address", "message"),
+    [
+        ("127.0.0.1:1", "cannot reach the Ray cluster at --ray 127.0.0.1:1 ("),
+        ("somewhere", "--ray somewhere is not auto or HOST:PORT (e.g. --ray 10.0.0.5:6379"),
+    ],
+)
+def test_a_bad_ray_address_is_refused_at_once(capsys, tmp_path, address, message):
+    rc = main([*FLAGS, "--out", str(tmp_path / "ds"), "--ray", address, "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and err[0].startswith(f"error: {message}"), err
+    assert not (tmp_path / "ds").exists()
