@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import os
+from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,8 +87,8 @@ class StreamWindows(torch.utils.data.IterableDataset):
     items (:func:`model.data.window_item`, positions in sensor frame ``frame``); see the
     module docstring. ``rank``/``world_size`` override :func:`dist_info` (e.g. 0 of 1 for a
     validation set read whole on one rank). After a pass in this process, ``peak_held`` is
-    the most windows held at once (buffer plus the one being placed) and ``peak_cache_bytes``
-    the reader cache's largest size."""
+    the most windows held at once (buffer plus the one being placed), ``peak_buffer_bytes``
+    their largest size in bytes and ``peak_cache_bytes`` the reader cache's largest size."""
 
     def __init__(
         self,
@@ -110,11 +111,13 @@ class StreamWindows(torch.utils.data.IterableDataset):
         self.scene_windows = {int(s): len(index.scene_range(int(s))) for s in scenes}
         # shard chunk -> its scenes with windows here, in id order
         self.shards: dict[int, list[int]] = {}
+        self._records = {int(rec["chunk"]): rec for rec in index.dataset.shards}
+        self._chunk = {int(s): c for c, rec in self._records.items() for s in rec["scene_ids"]}
         for rec in index.dataset.shards:
             mine = sorted(int(s) for s in rec["scene_ids"] if int(s) in self.scene_windows)
             if mine:
                 self.shards[int(rec["chunk"])] = mine
-        self.peak_held, self.peak_cache_bytes = 0, 0
+        self.peak_held, self.peak_cache_bytes, self.peak_buffer_bytes = 0, 0, 0
 
     def __len__(self) -> int:
         """Windows of the split (what one epoch yields across consumers without ``even``)."""
@@ -186,9 +189,25 @@ class StreamWindows(torch.utils.data.IterableDataset):
             for r in range(world)
         }
 
+    def _release(self, open_shards: OrderedDict[int, None], chunk: int, keep: int = 8) -> None:
+        """Mark shard ``chunk`` as read now and close the reader's open files (Parquet footers,
+        handles) of all but the ``keep`` shards read last: the reader keeps every file it has
+        opened, which would grow with the dataset (about 0.7 MB a file)."""
+        open_shards[chunk] = None
+        open_shards.move_to_end(chunk)
+        reader = self.index.dataset
+        while len(open_shards) > keep:
+            old, _ = open_shards.popitem(last=False)
+            rec = self._records[old]
+            for f in rec["files"].values():
+                reader._groups.pop(f["path"], None)
+            reader._metas.pop(old, None)
+
     def _windows(self, scenes: list[int], rng: np.random.Generator | None) -> Iterator[Any]:
         """The items of ``scenes``, read one scene at a time (windows permuted by ``rng``)."""
+        open_shards: OrderedDict[int, None] = OrderedDict()
         for sid in scenes:
+            self._release(open_shards, self._chunk[sid])
             sw = self.index.scene_windows(sid)
             order = rng.permutation(len(sw)) if rng is not None else range(len(sw))
             for j in order:
@@ -205,16 +224,19 @@ class StreamWindows(torch.utils.data.IterableDataset):
         rng = self._rng(2, rank, worker) if self.cfg.shuffle else None
         stream = self._windows([s for _, sc in units for s in sc], rng)
         buf: list[dict[str, np.ndarray]] = []
-        done = 0
+        done, held = 0, 0  # windows yielded; bytes of the buffer's items
         for item in stream:
+            size = _nbytes(item)
+            self.peak_held = max(self.peak_held, len(buf) + 1)
+            self.peak_buffer_bytes = max(self.peak_buffer_bytes, held + size)
             if rng is not None and len(buf) < self.cfg.buffer:  # filling the buffer
                 buf.append(item)
-                self.peak_held = max(self.peak_held, len(buf))
+                held += size
                 continue
-            self.peak_held = max(self.peak_held, len(buf) + 1)
             if buf:  # swap in the new window, out a random one
                 j = int(rng.integers(len(buf)))  # type: ignore[union-attr]
                 buf[j], item = item, buf[j]
+                held += size - _nbytes(item)
             if done >= quota:
                 return
             done += 1
@@ -225,6 +247,10 @@ class StreamWindows(torch.utils.data.IterableDataset):
                     return
                 done += 1
                 yield buf[int(j)]
+
+
+def _nbytes(item: dict[str, np.ndarray]) -> int:
+    return sum(a.nbytes for a in item.values())
 
 
 def open_stream(
