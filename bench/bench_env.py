@@ -1,6 +1,6 @@
 """Env speed: OST-Urban-v0 replayed and live beside HighwayEnv's highway-fast-v0, one run.
 
-    python bench/bench_env.py [--dataset data/sim] [--seconds 5] [--rounds 3]
+    python bench/bench_env.py [--dataset data/sim] [--seconds 5] [--rounds 3] [--highway]
 
 Each env takes random actions (resets included) for ``--seconds`` per round; rounds of the
 envs alternate and each env counts its best round, because this machine's noise only ever
@@ -9,7 +9,9 @@ adds time. Replay runs twice: as made (each shard's SHA-256 checked at its first
 ``verify_checksums=False``, the steady state of a long run whose shards are all checked. Prints steps/s, frames/s (frames of 10 Hz clip the window moved per second:
 ``stride`` per step) and each against highway-fast-v0, then the live env's reset times:
 the first reset (simulation start + warm-up; the map already cached), seeded resets (a
-restart each) and plain resets (the next clip of the running simulation).
+restart each) and plain resets (the next clip of the running simulation). ``--highway`` adds
+``OST-Highway-v0`` live (highway-env's traffic on map highway) to the rounds and its reset
+times (every reset records a new highway-env episode).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0, help="seconds per env and round (5)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (3)")
     ap.add_argument("--resets", type=int, default=5, help="live resets timed of each kind (5)")
+    ap.add_argument("--highway", action="store_true", help="also time OST-Highway-v0 live")
     a = ap.parse_args(argv)
 
     import highway_env  # noqa: F401
@@ -82,11 +85,15 @@ def main(argv: list[str] | None = None) -> int:
         ),
         "OST live": gym.make("OST-Urban-v0"),
     }
+    if a.highway:
+        envs["OST-Highway live"] = gym.make("OST-Highway-v0")
     stride = {name: 10 for name in envs}
     stride["highway-fast-v0"] = None
     best: dict[str, float] = {}
     try:
-        times = reset_times(envs["OST live"], a.resets)
+        times = {"OST live": reset_times(envs["OST live"], a.resets)}
+        if a.highway:
+            times["OST-Highway live"] = reset_times(envs["OST-Highway live"], a.resets)
         for r in range(a.rounds):
             for name, env in envs.items():
                 steps, dt = run_for(env, a.seconds, seed=r)
@@ -99,11 +106,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, sps in best.items():
         frames = f"{sps * stride[name]:10.0f}" if stride[name] else f"{'':>10}"
         print(f"{name:20} {sps:10.1f} {frames} {sps / base:15.1f}")
-    print(
-        f"live reset: first {times['first'] * 1e3:.0f} ms (start + warm-up), "
-        f"seeded {times['seeded'] * 1e3:.0f} ms (restart), plain {times['plain'] * 1e3:.0f} ms "
-        "(next clip), medians"
-    )
+    for name, t in times.items():
+        print(
+            f"{name} reset: first {t['first'] * 1e3:.0f} ms (start + warm-up), "
+            f"seeded {t['seeded'] * 1e3:.0f} ms (restart), plain {t['plain'] * 1e3:.0f} ms "
+            "(next clip), medians"
+        )
     return 0
 
 

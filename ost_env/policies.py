@@ -8,8 +8,10 @@
   to the out-of-sight agents' fixes over the observed frames (gaps filled linearly) and to a
   constant-velocity continuation of them for the future.
 * :class:`KalmanFitted`: the same on Kalman-smoothed tracks (:mod:`ost_env.smooth`: an
-  RTS smoother of every slot's fresh fixes with its device's noise and its type's motion).
-* :class:`Oracle`: the raw tracks projected with the true camera (``expose_camera``).
+  RTS smoother of every slot's fresh fixes with its device's noise and its type's motion),
+  each point the expected pixel under the smoother's posterior (:func:`expected_pixels`).
+* :class:`TrueCamera`: the raw tracks projected with the true camera (``expose_camera``).
+* :class:`Oracle`: :class:`KalmanFitted` with the true camera (``expose_camera``).
 
 ``python -m ost_env.policies --windows 100`` prints each policy's mean reward (see the README).
 Policies take the structured observation (``flat_obs`` off) of the env they were made for.
@@ -30,6 +32,8 @@ from ost_env.config import ConfigError, EnvConfig
 from ost_env.spaces import to_keyframes
 
 CV_FRAMES = 10  # observed frames the constant-velocity fit uses
+MIN_SMOOTH_AGENTS = 3  # in-sight agents with pairs for KalmanFitted's DLT on smoothed tracks
+DRAWS = 64  # Gaussian draws of a position for its expected pixel (KalmanFitted, Oracle)
 
 
 def _config(env: gym.Env) -> EnvConfig:
@@ -145,20 +149,37 @@ class FittedCamera:
 class KalmanFitted(FittedCamera):
     """:class:`FittedCamera` on Kalman-smoothed tracks (:mod:`ost_env.smooth`): every slot's
     fresh fixes (in sight and out of sight) smoothed by an RTS pass with its device's noise
-    (from the env's noise config) and its type's motion prior, before the DLT fit and the
-    projection; the future continues at the smoothed final velocity."""
+    (from the env's noise config) and its type's motion prior; the DLT is fitted to the
+    smoothed in-sight tracks (to the raw pairs where fewer than :data:`MIN_SMOOTH_AGENTS`
+    agents have pairs: each agent's smoothed pairs lie on a smooth curve, so two of them
+    leave the map nearly undetermined); the future continues at the smoothed final velocity.
 
-    def __init__(self, env: gym.Env):
+    Each point of the action is the *expected* pixel of the target under the smoother's
+    posterior (``expected=True``; :func:`expected_pixels`), not the projection of its mean:
+    the reward is a mean of squared pixels, and where a position's uncertainty (the device's
+    bias, metres, which one window cannot observe) spans a large part of the image, as for
+    agents near the camera, the projection of the mean lands far from where the truth lies
+    on average. The draws count only in front of the camera (the truth is scored only
+    there) and, under the masked protocol, inside the image (its targets are seen over the
+    window)."""
+
+    def __init__(self, env: gym.Env, expected: bool = True):
         super().__init__(env)
         from ost_env.smooth import devices
 
         self.devices = devices(self.cfg)
+        self.expected = expected
+        half = np.random.default_rng(0).standard_normal((DRAWS // 2, 2))
+        self.draws = np.concatenate([half, -half])  # fixed: the same obs, the same action
 
-    def _smooth(self, obs: dict[str, np.ndarray], key: str) -> tuple[np.ndarray, np.ndarray]:
-        """Slots ``key`` (in, out): smoothed (S, L, 2) and which have a fix. In the ``ego``
-        sensor frame (each frame's own) the fixes are first moved into the window's first
-        frame with the ego's odometry, where things move as they do on the ground, and the
-        track is moved back, the ego's future poses continuing its last velocity and turn."""
+    def _smooth(
+        self, obs: dict[str, np.ndarray], key: str, with_cov: bool = False
+    ) -> tuple[np.ndarray, ...]:
+        """Slots ``key`` (in, out): smoothed (S, L, 2) and which have a fix (and with
+        ``with_cov`` the positions' covariances (S, L, 2, 2)). In the ``ego`` sensor frame
+        (each frame's own) the fixes are first moved into the window's first frame with the
+        ego's odometry, where things move as they do on the ground, and the track is moved
+        back, the ego's future poses continuing its last velocity and turn."""
         from ost_env.smooth import smooth
 
         cfg = self.cfg
@@ -167,8 +188,8 @@ class KalmanFitted(FittedCamera):
         ego = cfg.sensor_frame == "ego" or (cfg.sensor_frame == "auto" and em.any())
         if ego:
             gps = np.einsum("tij,tsj->tsi", _rotation(em[:, 2]), gps) + em[:, None, :2]
-        args = (self.devices, cfg.gps_scale, cfg.length)
-        tracks, has = smooth(gps, valid, obs[f"{key}_type"], np.zeros(2), *args)
+        args = (self.devices, cfg.gps_scale, cfg.length, True)
+        tracks, has, cov = smooth(gps, valid, obs[f"{key}_type"], np.zeros(2), *args)
         if ego:
             k = min(len(em), CV_FRAMES)
             step = (em[-1] - em[-k]) / max(k - 1, 1)  # per frame, in the window frame
@@ -176,25 +197,82 @@ class KalmanFitted(FittedCamera):
             pose = np.concatenate([em, em[-1] + step * ahead])  # (L, 3)
             back = np.swapaxes(_rotation(pose[:, 2]), 1, 2)
             tracks = np.einsum("tij,stj->sti", back, tracks - pose[None, :, :2])
-        return tracks, has
+            cov = np.einsum("tij,stjk,tlk->stil", back, cov, back)
+        return (tracks, has, cov) if with_cov else (tracks, has)
 
     def homography(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
-        tracks, _ = self._smooth(obs, "in")
-        smooth = np.swapaxes(tracks[:, : self.cfg.t_obs], 0, 1)  # (To, A, 2)
-        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0).any(axis=0)
-        return fit_homography(smooth[pair], obs["in_center"][pair])
+        """The ground map (3, 3), signed so that the pairs lie at w > 0 (in front)."""
+        pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0)
+        src, dst = obs["in_gps"][pair], obs["in_center"][pair]
+        if pair.any(axis=0).sum() >= MIN_SMOOTH_AGENTS:
+            tracks, _ = self._smooth(obs, "in")
+            smooth = np.swapaxes(tracks[:, : self.cfg.t_obs], 0, 1)  # (To, A, 2)
+            pair = (obs["in_visible"] > 0) & (obs["in_gps_valid"] > 0).any(axis=0)
+            src, dst = smooth[pair], obs["in_center"][pair]
+        H = fit_homography(src, dst)
+        if H is not None:
+            w = np.concatenate([src, np.ones((len(src), 1))], axis=1) @ H[2]
+            H = -H if np.median(w) < 0 else H
+        return H
 
     def tracks(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         return self._smooth(obs, "out")
 
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cfg = self.cfg
+        action = np.zeros((cfg.max_out_of_sight, cfg.length, 2), dtype=np.float32)
+        H = self.homography(obs)
+        if H is None:
+            return to_keyframes(action, cfg)
+        tracks, has, cov = self._smooth(obs, "out", with_cov=True)
+        if not self.expected:
+            cov = np.zeros_like(cov)  # every draw at the mean: its projection
+        unit = expected_pixels(H, tracks, cov, self.draws, cfg.protocol == "masked")
+        action[has] = _to_action(unit[has], cfg.action_reach)
+        return to_keyframes(action, cfg)
 
-class Oracle:
-    """The out-of-sight tracks projected with the true camera (needs ``expose_camera``)."""
+
+def expected_pixels(
+    H: np.ndarray, mean: np.ndarray, cov: np.ndarray, draws: np.ndarray, in_image: bool
+) -> np.ndarray:
+    """The expected normalised pixel (B, L, 2) of positions ~ N(``mean`` (B, L, 2), ``cov``
+    (B, L, 2, 2)) through ground map ``H`` (3, 3), or one a frame (L, 3, 3), signed so that
+    points in front of the camera have w > 0: the mean over ``mean + chol(cov) @ draws``
+    ((M, 2) standard normal draws) of those in front and, with ``in_image``, inside the image
+    ([0, 1]^2). Where no draw counts, the projection of the mean (which may be behind)."""
+    c = cov + 1e-12 * np.eye(2)
+    a = np.sqrt(c[..., 0, 0])  # the 2 x 2 Cholesky factor [[a, 0], [b, d]], written out
+    b = c[..., 1, 0] / a
+    d = np.sqrt(np.maximum(c[..., 1, 1] - b * b, 0.0))
+    x = mean[..., None, 0] + a[..., None] * draws[:, 0]  # (B, L, M)
+    y = mean[..., None, 1] + b[..., None] * draws[:, 0] + d[..., None] * draws[:, 1]
+    H = np.broadcast_to(H, (mean.shape[1], 3, 3))
+    g = [[H[:, i, j][None, :, None] for j in range(3)] for i in range(3)]  # (1, L, 1) each
+    w = g[2][0] * x + g[2][1] * y + g[2][2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (g[0][0] * x + g[0][1] * y + g[0][2]) / w
+        v = (g[1][0] * x + g[1][1] * y + g[1][2]) / w
+        keep = w > 0
+        if in_image:
+            keep &= (u >= 0) & (u <= 1) & (v >= 0) & (v <= 1)
+        n = keep.sum(axis=-1)
+        eu = np.where(keep, u, 0.0).sum(axis=-1) / n
+        ev = np.where(keep, v, 0.0).sum(axis=-1) / n
+        h = np.einsum("tij,btj->bti", H, np.concatenate([mean, np.ones_like(mean[..., :1])], -1))
+        plain = h[..., :2] / h[..., 2:]
+    return np.where((n > 0)[..., None], np.stack([eu, ev], axis=-1), plain)
+
+
+class TrueCamera:
+    """The raw tracks (:func:`sensor_tracks`) projected with the true camera (needs
+    ``expose_camera``): the true map's share of what an oracle gains."""
 
     def __init__(self, env: gym.Env):
         self.cfg = _config(env)
         if not self.cfg.expose_camera:
-            raise ConfigError("the OST oracle policy needs the env option expose_camera=True")
+            raise ConfigError(
+                f"the OST {type(self).__name__} policy needs the env option expose_camera=True"
+            )
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         cfg = self.cfg
@@ -211,10 +289,24 @@ class Oracle:
         return to_keyframes(action, cfg)
 
 
+class Oracle(KalmanFitted):
+    """:class:`KalmanFitted` with the true camera in place of the fitted one (needs
+    ``expose_camera``): each frame's exact ground map, the ``camera`` observation's columns
+    x, y and 1 (it maps the ground, z = 0, of the sensor frame; depth > 0 in front)."""
+
+    def __init__(self, env: gym.Env, expected: bool = True):
+        TrueCamera.__init__(self, env)  # the expose_camera check
+        super().__init__(env, expected)
+
+    def homography(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return obs["camera"].astype(np.float64)[:, :, [0, 1, 3]]
+
+
 POLICIES = {
     "random": RandomPolicy,
     "fitted": FittedCamera,
     "kalman": KalmanFitted,
+    "true-cam": TrueCamera,
     "oracle": Oracle,
 }
 

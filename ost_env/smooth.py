@@ -16,7 +16,9 @@ bias. Hence, per slot:
   in a ground-fixed frame: :class:`ost_env.policies.KalmanFitted` moves ``ego``-frame
   fixes into the window's first frame first);
 * a fix whose innovation is beyond the 99.9 % gate, once two fixes are in, is an outlier
-  (a multipath spike) and left out;
+  (a multipath spike) and left out, up to :data:`MAX_LEFT_OUT` in a row: the next one
+  beyond the gate means the track was lost (a gate passed by chance, then the agent moved
+  on), and it is taken up afresh (position and velocity back to their prior);
 * a Rauch-Tung-Striebel pass over the whole observed window (half-frame steps) gives the
   smoothed track; the future continues at the smoothed final velocity.
 
@@ -35,6 +37,7 @@ from ost_env.spaces import AGENT_TYPES
 
 FPS = 10.0  # frames per second of the scenes (simgen's clips)
 GATE = 13.8  # chi-square (2 dof, 99.9 %) of a fix's innovation beyond which it is an outlier
+MAX_LEFT_OUT = 5  # fixes in a row left out; beyond, the track is lost and taken up afresh
 # agent type -> (speed sd m/s, acceleration sd m/s^2): the motion prior
 MOTION = {"pedestrian": (1.5, 0.5), "bicycle": (4.0, 1.0), "vehicle": (8.0, 2.0)}
 
@@ -113,12 +116,17 @@ def smooth(
     dev: dict[int, Device],
     scale: float,
     length: int,
-) -> tuple[np.ndarray, np.ndarray]:
+    with_cov: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Smoothed tracks (S, length, 2) units of the fixes ``gps`` (To, S, 2) units where
     ``valid`` (To, S), agent type ``codes`` (S,), velocity prior mean (2,) units per frame;
-    and (S,) which slots have a fix. Frames past ``To - 1`` continue at constant velocity."""
+    and (S,) which slots have a fix. Frames past ``To - 1`` continue at constant velocity.
+    ``with_cov``: also each position's posterior covariance (S, length, 2, 2) units^2 (the
+    smoothed state's; the unobservable bias is in it, and past ``To - 1`` it grows with the
+    velocity's uncertainty and the type's acceleration noise)."""
     To, S = valid.shape
     out = np.zeros((S, length, 2))
+    cov = np.zeros((S, length, 2, 2))
     has = valid.any(axis=0)
     n = 2 * (To - 1) + 1  # half-frame grid
     h = 0.5
@@ -145,6 +153,7 @@ def smooth(
         x = np.r_[first, prior_velocity, 0.0, 0.0]
         P = np.diag([1.0, 1.0, (speed * u / FPS) ** 2, (speed * u / FPS) ** 2, 0, 0])
         P[4, 4] = P[5, 5] = (max(d.sigma, 0.01) * u) ** 2
+        P0 = P.copy()
         xs, Ps, xp, Pp = (
             np.zeros((n, 6)),
             np.zeros((n, 6, 6)),
@@ -152,6 +161,7 @@ def smooth(
             np.zeros((n, 6, 6)),
         )
         taken = 0  # fixes taken: the gate applies once position and velocity are set
+        out_run = 0  # fixes left out in a row
         for i in range(n):
             if i:
                 x, P = F @ x, F @ P @ F.T + Q
@@ -159,15 +169,28 @@ def smooth(
             if i in fixes:
                 Si = np.linalg.inv(Hm @ P @ Hm.T + R)
                 y = fixes[i] - Hm @ x
-                if y @ Si @ y <= GATE or taken < 2:  # a spike (multipath) is left out
+                if y @ Si @ y > GATE and taken >= 2 and out_run >= MAX_LEFT_OUT:
+                    P = P.copy()  # lost: the fixes went on elsewhere; take them up afresh
+                    P[:4, :4] = P0[:4, :4]
+                    Si = np.linalg.inv(Hm @ P @ Hm.T + R)
+                if y @ Si @ y <= GATE or taken < 2 or out_run >= MAX_LEFT_OUT:
                     K = P @ Hm.T @ Si
                     x, P, taken = x + K @ y, (np.eye(6) - K @ Hm) @ P, taken + 1
+                    out_run = 0
+                else:  # a spike (multipath) is left out
+                    out_run += 1
             xs[i], Ps[i] = x, P
         for i in range(n - 2, -1, -1):
             C = Ps[i] @ F.T @ np.linalg.inv(Pp[i + 1])
             xs[i] = xs[i] + C @ (xs[i + 1] - xp[i + 1])
             Ps[i] = Ps[i] + C @ (Ps[i + 1] - Pp[i + 1]) @ C.T
         track = xs[::2]  # the frames
+        ahead = np.arange(1, length - To + 1, dtype=np.float64)
         out[s, :To] = track[:, :2]
-        out[s, To:] = track[-1, :2] + track[-1, 2:4] * np.arange(1, length - To + 1)[:, None]
-    return out, has
+        out[s, To:] = track[-1, :2] + track[-1, 2:4] * ahead[:, None]
+        if with_cov:
+            pp, pv, vv = Ps[-1, :2, :2], Ps[-1, :2, 2:4], Ps[-1, 2:4, 2:4]
+            k = ahead[:, None, None]
+            cov[s, :To] = Ps[::2, :2, :2]
+            cov[s, To:] = pp + k * (pv + pv.T) + k**2 * vv + (q * k**3 / 3) * np.eye(2)
+    return (out, has, cov) if with_cov else (out, has)

@@ -327,8 +327,9 @@ def test_fit_homography_recovers_a_known_map():
 def test_reference_policies_in_order(dataset):
     env = gym.make("OST-Urban-v0", config=replay(dataset, expose_camera=True))
     means = {name: evaluate(env, cls(env), 30, seed=0)["reward"] for name, cls in POLICIES.items()}
-    assert means["random"] < means["fitted"] < means["oracle"] <= 0, json.dumps(means)
-    assert means["random"] < means["kalman"] < means["oracle"], json.dumps(means)
+    order = ("random", "fitted", "kalman", "oracle")
+    assert [means[k] for k in order] == sorted(means[k] for k in order), json.dumps(means)
+    assert means["random"] < means["true-cam"] < means["oracle"] <= 0, json.dumps(means)
 
 
 # -- vector envs and SB3 ---------------------------------------------------------------------

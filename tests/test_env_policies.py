@@ -104,6 +104,66 @@ def test_devices_come_from_the_noise_presets():
     assert clean[1].sigma == 0.0 and clean[1].hz is None
 
 
+@pytest.mark.parametrize("white, bias", [(0.3, 1.2), (1.5, 0.0)])
+def test_smoothed_covariance_matches_the_spread_of_its_errors(white, bias):
+    """Vehicles under the smoother's own motion model (white acceleration of 2 m/s^2 a frame,
+    a density of 2^2 / 10 m^2/s^3, here in 100 steps a second), 10 Hz fixes with ``white``
+    m of white noise and a constant bias of ``bias`` m each: the covariance the smoother
+    reports for a position (with_cov) matches the spread of its errors over 300 such tracks
+    (the bias, which one window cannot see, in it), at the window's start, its end, 1 s and
+    3 s past it (there, without a bias, mostly the velocity's uncertainty)."""
+    rng = np.random.default_rng(3)
+    To, L, n, sub = 20, 50, 300, 10
+    heading = rng.uniform(0, 2 * np.pi, n)
+    v0 = np.c_[np.cos(heading), np.sin(heading)] * rng.uniform(5, 15, n)[:, None]  # m/s
+    dt = 0.1 / sub
+    vel = v0[:, None] + np.cumsum(rng.normal(0, np.sqrt(0.4 * dt), (n, L * sub, 2)), axis=1)
+    path = np.cumsum(vel * dt, axis=1)[:, sub - 1 :: sub]  # (n, L, 2) m at the frames
+    truth = path + rng.normal(0, 20, (n, 1, 2))
+    gps = truth[:, :To] + rng.normal(0, bias, (n, 1, 2)) + rng.normal(0, white, (n, To, 2))
+    dev = {2: Device(white=white, sigma=bias, tau=60.0), 0: Device()}
+    args = (np.full(n, 2), np.zeros(2), dev, SCALE, L)
+    out, has, cov = smooth(np.swapaxes(gps, 0, 1) / SCALE, np.ones((To, n), bool), *args, True)
+    assert has.all() and cov.shape == (n, L, 2, 2)
+    err = (out - truth / SCALE) * SCALE  # (n, L, 2) m
+    for k in (0, To - 1, To + 9, L - 1):
+        spread = np.einsum("ni,nj->ij", err[:, k], err[:, k]) / n  # m^2
+        told = cov[:, k].mean(axis=0) * SCALE**2
+        assert 0.75 < np.trace(spread) / np.trace(told) < 1.33, (k, spread, told)
+
+
+def test_expected_pixels_by_hand():
+    """Through an affine map the expected pixel of a Gaussian is the map of its mean (the
+    draws are antithetic); through a projective map, draws behind the camera (w <= 0) and,
+    when asked, outside the image do not count."""
+    from ost_env.policies import expected_pixels
+
+    rng = np.random.default_rng(4)
+    half = rng.standard_normal((16, 2))
+    draws = np.concatenate([half, -half])
+    A = np.array([[0.1, 0.02, 0.5], [-0.03, 0.08, 0.4], [0.0, 0.0, 1.0]])
+    mean = rng.normal(0, 1, (2, 3, 2))
+    root = rng.normal(0, 0.5, (2, 3, 2, 2))
+    cov = root @ np.swapaxes(root, -1, -2)
+    want = mean @ A[:2, :2].T + A[:2, 2]
+    np.testing.assert_allclose(expected_pixels(A, mean, cov, draws, False), want, atol=1e-12)
+    # w = y: points at y = 1 +- 2 along y only; the draw at y = -1 is behind the camera
+    H = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])  # (u, v) = (x, 1) / y
+    m, c = np.array([[[0.5, 1.0]]]), np.array([[[[0.0, 0.0], [0.0, 4.0]]]])
+    two = np.array([[0.0, 1.0], [0.0, -1.0]])
+    np.testing.assert_allclose(expected_pixels(H, m, c, two, False)[0, 0], [0.5 / 3, 1 / 3])
+    # the mean at x = 0.5 +- 1 (y = 1): u = -0.5 lies outside the image, u = 1.5 too
+    c2, wide = np.array([[[[1.0, 0.0], [0.0, 0.0]]]]), np.array([[1.0, 0.0], [-1.0, 0.0]])
+    np.testing.assert_allclose(expected_pixels(H, m, c2, wide, False)[0, 0], [0.5, 1.0])
+    np.testing.assert_allclose(expected_pixels(H, m, c2, wide, True)[0, 0], [0.5, 1.0])
+    m3 = np.array([[[0.2, 1.0]]])  # draws at u = 1.2 (outside) and -0.8 (outside): the mean's
+    np.testing.assert_allclose(expected_pixels(H, m3, c2, wide, True)[0, 0], [0.2, 1.0])
+    m4 = np.array([[[0.9, 1.0]]])  # u = 1.9 (outside) and -0.1 (outside) ... and with 0.5 m
+    c4 = np.array([[[[0.25, 0.0], [0.0, 0.0]]]])  # draws at u = 1.4 and 0.4: only 0.4 counts
+    np.testing.assert_allclose(expected_pixels(H, m4, c4, wide, True)[0, 0], [0.4, 1.0])
+    np.testing.assert_allclose(expected_pixels(H, m4, c4, wide, False)[0, 0], [0.9, 1.0])
+
+
 def _example():
     spec = importlib.util.spec_from_file_location("train_sb3", ROOT / "examples/train_sb3.py")
     module = importlib.util.module_from_spec(spec)
