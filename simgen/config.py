@@ -71,7 +71,9 @@ class TrafficConfig:
     # vehicle: the ego camera rides a car on the roads; robot: a walking-speed robot (a SUMO
     # person) on sidewalks and crossings, at ego_speed, with focus persons all around it.
     ego_kind: str = "vehicle"
-    # camera egos in one simulation, each recording its own scenes from the same traffic
+    # camera egos in one simulation (or fixed cameras at distinct junctions), each recording
+    # its own scenes from the same traffic; focus_pedestrians are shared among them (each
+    # keeps focus_pedestrians / egos_per_sim), escorts are per ego
     egos_per_sim: int = 1
 
 

@@ -74,7 +74,7 @@ class SumoBackend:
         ego_kind: ``vehicle`` (a car on the roads) or ``robot`` (a walking-speed person
             on sidewalks and crossings, :mod:`~simgen.backends.sumo_robot`).
         focus: keyword arguments of :class:`~simgen.backends.sumo_focus.Focus` (pedestrians,
-            escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``: one
+            shared among the cameras; escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``: one
             junction id, or a list of them for several fixed cameras, each with its own
             focus traffic), or None for background traffic only.
         egos: the cameras: egos in the simulation (with ``ego``), each with its own focus
@@ -215,7 +215,9 @@ class SumoBackend:
 
     def _add_foci(self) -> None:
         """One :class:`Focus` per camera: per ego, or per junction a fixed camera watches;
-        their agents' numbers come from one counter."""
+        their agents' numbers come from one counter. The focus pedestrians are the
+        simulation's: camera ``k`` of K keeps ``P // K`` of them, one more if ``k < P % K``
+        (SUMO's step time grows with the persons it moves); escorts are per ego."""
         args = dict(self.focus_args)
         spots = args.pop("junction", None)
         if self.with_ego:
@@ -223,7 +225,9 @@ class SumoBackend:
         elif not isinstance(spots, list):
             spots = [spots]
         numbers = itertools.count(FIRST_ID + 1)
+        total = args.pop("pedestrians")
         for k, spot in enumerate(spots):
+            args["pedestrians"] = total // len(spots) + int(k < total % len(spots))
             focus = Focus(
                 self.libsumo,
                 self.rng,

@@ -234,21 +234,24 @@ class Focus:
         :data:`BEHIND`), since no camera of this run sees it again.
         """
         alive = set(domain.getIDList())
+        mine = [a for a in ids if a in alive]
+        if not mine:
+            return [], 0
+        # every own agent's position at once (the positions do not change within a step)
+        xy = np.array([domain.getPosition(a) for a in mine], dtype=np.float64).reshape(-1, 2)
+        d = xy - point
+        along = np.full(len(mine), np.inf) if heading is None else (d * heading).sum(axis=1)
+        dist = np.hypot(d[:, 0], d[:, 1])
+        gone = (along < -BEHIND) | (dist > self.reach + GONE)
+        counts = (dist <= self.reach) & (along >= 0.0)
+        others = None if self.others is None or not gone.any() else self.others()
         owned, counted = [], 0
-        others = None if self.others is None else self.others()
-        for a in ids:
-            if a not in alive:
+        for i, a in enumerate(mine):
+            if gone[i] and (others is None or not _near(others, xy[i], self.reach)):
+                domain.remove(a)
                 continue
-            xy = np.asarray(domain.getPosition(a))
-            d = xy - point
-            along = np.inf if heading is None else float(d @ heading)
-            dist = float(np.hypot(*d))
-            if along < -BEHIND or dist > self.reach + GONE:
-                if others is None or not _near(others, xy, self.reach):
-                    domain.remove(a)
-                    continue
             owned.append(a)
-            if dist <= self.reach and along >= 0.0:
+            if counts[i]:
                 counted += 1
             elif domain is self.ls.vehicle and a in self._escorting:
                 self._escorting.discard(a)
