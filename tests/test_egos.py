@@ -23,8 +23,9 @@ from test_scene_contract import (
 )
 
 from simgen import camera as cam
-from simgen.chunk import camera_scenes, chunk_junctions, static_views
-from simgen.config import CameraConfig, GeneratorConfig, MapConfig, TrafficConfig
+from simgen.backends.sumo_traffic import EGO_SIZE
+from simgen.chunk import camera_scenes, chunk_junctions, make_backend, static_views
+from simgen.config import CameraConfig, GeneratorConfig, MapConfig, TrafficConfig, replace
 from simgen.errors import SimgenError
 from simgen.generate import make_map
 
@@ -151,3 +152,46 @@ def test_same_seed_same_dataset_with_one_or_two_workers(tmp_path):
     assert_same_dataset(one, two)
     config = json.loads((one / "manifest.json").read_text())["config"]
     assert config["traffic"]["egos_per_sim"] == 2
+
+
+def test_backend_gives_each_ego_its_own_start_view_and_share_of_the_crowd(tmp_path):
+    cfg = replace(make_cfg(k=3), traffic=replace(make_cfg(k=3).traffic, focus_pedestrians=7))
+    backend = make_backend(cfg, 0, make_map(cfg, tmp_path) / "net.net.xml", tmp_path)
+    backend.start()
+    try:
+        assert [f.n_peds for f in backend.foci] == [3, 2, 2]  # 7 persons shared by 3 cameras
+        assert [f.n_escorts for f in backend.foci] == [2, 2, 2]  # escorts are per ego
+        starts = [c.start_edge for c in backend.cars]
+        assert len(set(starts)) == 3
+        backend.warm_up(20.0)
+        batches = backend.record_egos(5)
+        ls = backend.libsumo
+        for eid, batch in zip(["ego", "ego1", "ego2"], batches, strict=True):
+            x, y = ls.vehicle.getPosition(eid)  # SUMO's front bumper, last frame
+            h = np.radians(90.0 - ls.vehicle.getAngle(eid))
+            back = EGO_SIZE[0] / 2
+            np.testing.assert_allclose(
+                batch.ego[-1], [x - back * np.cos(h), y - back * np.sin(h), 0.0, h], atol=1e-9
+            )
+            rows = {(f, batch.ids[a]) for f, a in zip(batch.frame, batch.agent, strict=True)}
+            assert (4, eid) not in rows  # its own car is not an agent of its batch
+            assert all((4, e) in rows for e in {"ego", "ego1", "ego2"} - {eid})
+            assert backend.agent_info(eid).type == "vehicle"
+        np.testing.assert_array_equal(batches[0].time, batches[2].time)
+    finally:
+        backend.close()
+
+
+def test_egos_start_on_distinct_edges(tmp_path):
+    cfg = make_cfg(k=12)  # 12 egos on the 3 x 3 grid's 24 edges: a random draw would repeat
+    backend = make_backend(cfg, 0, make_map(cfg, tmp_path) / "net.net.xml", tmp_path)
+    backend.start()
+    try:
+        starts = [c.start_edge for c in backend.cars]
+        assert len(starts) == 12 and len(set(starts)) == 12
+        backend.warm_up(1.0)
+        ls = backend.libsumo
+        on = set(ls.vehicle.getIDList()) | set(ls.simulation.getPendingVehicles())
+        assert on >= {"ego", "ego11"}
+    finally:
+        backend.close()
