@@ -25,7 +25,14 @@ from test_scene_contract import (
 from simgen import camera as cam
 from simgen.backends.sumo_traffic import EGO_SIZE
 from simgen.chunk import camera_scenes, chunk_junctions, make_backend, static_views
-from simgen.config import CameraConfig, GeneratorConfig, MapConfig, TrafficConfig, replace
+from simgen.config import (
+    CameraConfig,
+    GeneratorConfig,
+    MapConfig,
+    TrafficConfig,
+    apply_preset,
+    replace,
+)
 from simgen.errors import SimgenError
 from simgen.generate import make_map
 
@@ -193,5 +200,25 @@ def test_egos_start_on_distinct_edges(tmp_path):
         ls = backend.libsumo
         on = set(ls.vehicle.getIDList()) | set(ls.simulation.getPendingVehicles())
         assert on >= {"ego", "ego11"}
+    finally:
+        backend.close()
+
+
+def test_walking_robots_are_left_out_of_each_others_batches(tmp_path):
+    base = apply_preset(GeneratorConfig(), "jrdb")
+    cfg = replace(base, map=SMALL_MAP, traffic=replace(base.traffic, egos_per_sim=2)).validate()
+    backend = make_backend(cfg, 0, make_map(cfg, tmp_path) / "net.net.xml", tmp_path)
+    backend.start()
+    try:
+        assert len(backend.robots) == 2 and backend.robots[0].start_edge is not None
+        assert backend.robots[0].start_edge != backend.robots[1].start_edge
+        backend.warm_up(10.0)
+        batches = backend.record_egos(3)
+        for eid, batch in zip(["ego", "ego1"], batches, strict=True):
+            assert np.isfinite(batch.ego).all()
+            x, y = backend.libsumo.person.getPosition(eid)
+            assert np.hypot(batch.ego[-1, 0] - x, batch.ego[-1, 1] - y) < 0.5  # its own robot
+            # no robot among the agents: the scene contract has no robot type
+            assert not {batch.ids[a] for a in batch.agent} & {"ego", "ego1"}
     finally:
         backend.close()

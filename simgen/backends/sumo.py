@@ -250,7 +250,7 @@ class SumoBackend:
         if not self.with_ego:
             xy = np.array([self._street.junction_xy[j] for i, j in enumerate(spots) if i != k])
             return lambda: xy
-        alive, getter = self._getters[1::3] if self.robots else self._getters[0:3:2]
+        alive, getter = self._getters[1:5:3] if self.robots else self._getters[0:3:2]
         return camera_points([e for i, e in enumerate(self.ids) if i != k], alive, getter)
 
     def close(self) -> None:
