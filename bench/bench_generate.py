@@ -22,6 +22,7 @@ Usage::
     python bench/bench_generate.py --parts ratio   # only the ratio
     python bench/bench_generate.py --parts phases  # where the generator's time goes
     python bench/bench_generate.py --parts ratio highway  # both backends' ratios in one run
+    python bench/bench_generate.py --ray --ray-n 200      # --ray beside --workers 2 (bench_ray.py)
 
 4. highway (only when asked, ``--parts highway``): the highway-env backend's scenes/s on each
    map of ``--highway-maps`` and its ratio to raw highway-env stepping of the same traffic
@@ -403,7 +404,22 @@ def main() -> None:
     p.add_argument(
         "--highway-frames", type=int, default=200, help="frames a scene there (default 200)"
     )
+    p.add_argument(
+        "--ray",
+        action="store_true",
+        help="only the Ray part: --ray-n scenes with --ray auto beside --workers 2 (bench_ray.py)",
+    )
+    p.add_argument("--ray-n", type=int, default=200, help="scenes of the Ray part (default 200)")
+    p.add_argument(
+        "--ray-per-sim", type=int, default=20, help="scenes per simulation there (default 20)"
+    )
     a = p.parse_args()
+    if a.ray:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        from bench.bench_ray import ray_part
+
+        ray_part(a.ray_n, a.ray_per_sim, a.repeats)
+        return
     if "ratio" in a.parts:
         ratio_part(a.ratio_n, a.per_sim, a.repeats)
     if "full" in a.parts and not a.skip_full:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import logging
+import os
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -80,26 +81,31 @@ def ray_available() -> bool:
         return False
 
 
-def start_ray(address: str) -> tuple[bool, float]:
-    """Connect to (or start) Ray for ``--ray ADDRESS``; returns (whether this call started
-    the connection, and so must shut it down; seconds it took). An already initialised Ray
-    (``ray.init`` called by the caller) is used as it is."""
+def start_ray(address: str) -> tuple[bool, float, str]:
+    """Connect to (or start) Ray for ``--ray ADDRESS``; returns whether this call made the
+    connection (and so must shut it down), the seconds it took, and what it did in words.
+    An already initialised Ray (``ray.init`` called by the caller) is used as it is."""
     if not ray_available():
         raise SimgenError(RAY_INSTALL)
     import ray
 
     if ray.is_initialized():
-        return False, 0.0
+        return False, 0.0, "used the Ray this process had started"
     if address != "auto":
         check_address(address)
     quiet = dict(log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
     t0 = time.perf_counter()
+    what = f"connected to the Ray cluster at {address}"
     try:
         if address == "auto":
             try:
                 ray.init(address="auto", **quiet)
             except ConnectionError:  # no cluster running here: start a local one
+                # Its workers run at this process's priority, as --workers' do (Ray's
+                # default is nice 15, which loses to any other work on a shared machine).
+                os.environ.setdefault("RAY_worker_niceness", str(os.nice(0)))
                 ray.init(include_dashboard=False, **quiet)
+                what = "started a local Ray"
         else:
             ray.init(address=address, **quiet)
     except (ConnectionError, ValueError, RuntimeError) as exc:
@@ -108,7 +114,8 @@ def start_ray(address: str) -> tuple[bool, float]:
             f"cannot reach the Ray cluster at --ray {address} ({first}); start it with "
             "`ray start --head` or pass --ray auto for a local one"
         ) from None
-    return True, time.perf_counter() - t0
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    return True, time.perf_counter() - t0, f"{what} ({cpus} CPUs)"
 
 
 def check_address(address: str, timeout: float = 5.0) -> None:

@@ -305,12 +305,14 @@ def generate(
     chunks: range | None = None,
     ray: str | None = None,
     task: Task | None = None,
+    timings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Generate (or finish) the dataset ``out``, or only its chunks ``chunks``; returns the
     manifest (of the whole dataset: complete once every chunk is there, whoever made it).
 
     ``ray``: run the chunks as Ray tasks (``--ray ADDRESS``, see :mod:`simgen.cluster`)
-    instead of ``workers`` processes. ``task`` replaces :func:`produce_chunk` (tests).
+    instead of ``workers`` processes. ``task`` replaces :func:`produce_chunk` (tests);
+    ``timings`` gets ``ray_start_s`` and ``ray`` (what was started, in words).
     """
     from tqdm import tqdm
 
@@ -356,9 +358,11 @@ def generate(
     started = False
     try:
         if ray is not None and todo:
-            started, seconds = start_ray(ray)
-            if seconds and progress:
-                bar.write(f"Ray started in {seconds:.1f} s", file=sys.stderr)
+            started, seconds, what = start_ray(ray)
+            if timings is not None:
+                timings.update(ray_start_s=seconds, ray=what)
+            if started and progress:
+                bar.write(f"{what} in {seconds:.1f} s", file=sys.stderr)
             run_ray(task, cfg.to_dict(), todo, str(out.absolute()), tick, finish)
         elif (workers or 1) == 1 or len(todo) <= 1:
             run_serial(task, cfg.to_dict(), todo, str(out), tick, finish)
@@ -379,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config_from_args(args)
     chunks = parse_chunks(args.chunks, cfg.n_chunks)
     t0 = time.perf_counter()
+    timings: dict[str, Any] = {}
     manifest = generate(
         cfg,
         args.out,
@@ -388,17 +393,20 @@ def main(argv: list[str] | None = None) -> int:
         progress=not args.quiet,
         chunks=chunks,
         ray=args.ray,
+        timings=timings,
     )
-    if chunks is None:
-        print(summary(manifest, time.perf_counter() - t0, args.out))
-        return 0
-    mine = [r for r in manifest["shards"] if r["chunk"] in chunks]
-    print(summary({**manifest, "shards": mine}, time.perf_counter() - t0, args.out))
-    state = "complete" if manifest["complete"] else "complete once every simulation is made"
-    print(
-        f"chunks    {chunks.start}:{chunks.stop} of {cfg.n_chunks} simulations; the dataset has "
-        f"{len(manifest['shards'])} ({state})"
-    )
+    span = range(cfg.n_chunks) if chunks is None else chunks
+    mine = [r for r in manifest["shards"] if r["chunk"] in span]
+    lines = [summary({**manifest, "shards": mine}, time.perf_counter() - t0, args.out)]
+    if timings:  # --ray
+        lines.append(f"ray       {timings['ray']} in {timings['ray_start_s']:.1f} s")
+    if chunks is not None:
+        state = "complete" if manifest["complete"] else "complete once every simulation is made"
+        lines.append(
+            f"chunks    {chunks.start}:{chunks.stop} of {cfg.n_chunks} simulations; the dataset "
+            f"has {len(manifest['shards'])} ({state})"
+        )
+    print("\n".join(lines))
     return 0
 
 
