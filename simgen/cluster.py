@@ -91,21 +91,20 @@ def start_ray(address: str) -> tuple[bool, float, str]:
 
     if ray.is_initialized():
         return False, 0.0, "used the Ray this process had started"
-    if address != "auto":
-        check_address(address)
+    if address == "auto":
+        found = _running_cluster()
+        address = "local" if found is None else found
+    check_address(address)
     quiet = dict(log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
     t0 = time.perf_counter()
     what = f"connected to the Ray cluster at {address}"
     try:
-        if address == "auto":
-            try:
-                ray.init(address="auto", **quiet)
-            except ConnectionError:  # no cluster running here: start a local one
-                # Its workers run at this process's priority, as --workers' do (Ray's
-                # default is nice 15, which loses to any other work on a shared machine).
-                os.environ.setdefault("RAY_worker_niceness", str(os.nice(0)))
-                ray.init(include_dashboard=False, **quiet)
-                what = "started a local Ray"
+        if address == "local":
+            # Its workers run at this process's priority, as --workers' do (Ray's
+            # default is nice 15, which loses to any other work on a shared machine).
+            os.environ.setdefault("RAY_worker_niceness", str(os.nice(0)))
+            ray.init(address="local", include_dashboard=False, **quiet)
+            what = "started a local Ray"
         else:
             ray.init(address=address, **quiet)
     except (ConnectionError, ValueError, RuntimeError) as exc:
@@ -118,10 +117,31 @@ def start_ray(address: str) -> tuple[bool, float, str]:
     return True, time.perf_counter() - t0, f"{what} ({cpus} CPUs)"
 
 
+def _running_cluster() -> str | None:
+    """The address ``--ray auto`` connects to: ``RAY_ADDRESS``, else the cluster that
+    ``ray start`` last started on this machine if it answers, else None (start a local one).
+    Unlike ``ray.init(address="auto")`` it does not join a Ray that another program started
+    for itself (``ray.init()`` in a script), which would end with that program."""
+    found = os.environ.get("RAY_ADDRESS") or None
+    if found is None:
+        try:
+            from ray._private.utils import read_ray_address
+
+            found = read_ray_address()
+        except Exception:  # a Ray whose private layout moved: start a local one
+            return None
+        if found is not None:
+            try:
+                check_address(found, timeout=2.0)
+            except SimgenError:  # a stale record of a stopped cluster
+                return None
+    return found
+
+
 def check_address(address: str, timeout: float = 5.0) -> None:
     """Refuse a ``--ray`` that is neither ``auto`` nor a ``HOST:PORT``, or a ``HOST:PORT`` (or ``ray://HOST:PORT``) that takes no connection, at once:
     ``ray.init`` would retry an unreachable address for minutes."""
-    if address == "auto":
+    if address in ("auto", "local"):
         return
     host, _, port = address.split("://")[-1].rpartition(":")
     if not host or not port.isdigit():

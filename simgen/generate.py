@@ -158,8 +158,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--ray",
         default=None,
         metavar="ADDRESS",
-        help="run each simulation as a Ray task: auto (the cluster running here, else a local "
-        "one with every core) or a cluster's ADDRESS; needs the ray extra",
+        help="run each simulation as a Ray task: auto (the cluster `ray start` runs here or "
+        "RAY_ADDRESS names, else a new local one with every core), local, or a cluster's "
+        "HOST:PORT; needs the ray extra",
     )
     p.add_argument(
         "--chunks",
