@@ -284,7 +284,8 @@ def in_memory_bytes(index: WindowIndex, world_size: int = 1) -> int:
     """Estimated bytes one rank's in-memory loader holds for ``index`` (its windows' items,
     a ``1/world_size`` share, plus the reader's cache of their scenes' columns, at most
     1 GiB): items of ``A`` in-sight and ``O`` out-of-sight agents over ``L`` frames take
-    about ``L * (18 A + 27 O) + 40 L`` bytes; a track row's window columns about 100."""
+    about ``L * (18 A + 27 O) + 40 L`` bytes; a track row's window columns about 220
+    (measured: 166 MiB estimated, 158 MiB held for bench_loader's 128 scenes)."""
     L = index.config.length
     lengths = [
         pc.list_value_length(index.table[c]).to_numpy() for c in ("in_sight", "out_of_sight")
@@ -297,7 +298,7 @@ def in_memory_bytes(index: WindowIndex, world_size: int = 1) -> int:
         for rec in index.dataset.shards
         if rec["scene_ids"]
     )
-    return items // max(1, world_size) + min(int(track_rows * 100), 1 << 30)
+    return items // max(1, world_size) + min(int(track_rows * 220), 1 << 30)
 
 
 def want_stream(mode: str, cfg: DataConfig, ds: Any, world_size: int, budget: float = 0.5) -> bool:
