@@ -30,14 +30,18 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from model import checkpoint  # noqa: E402
-from model.config import MODELS  # noqa: E402
+from model.config import MODELS, model_config  # noqa: E402
 from model.data import Collate, open_data  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
 from model.train import main as train_main  # noqa: E402
 
-QUICK = {"train_scenes": 80, "test_scenes": 30, "epochs": 30, "t_obs": 30, "t_pred": 30}
+# --quick: 240 training scenes for 10 epochs (the training steps of 80 scenes for 30, three
+# times the distinct windows) and 200 test scenes (~2,150 windows): on 30 test scenes (303
+# windows) the 90 % bootstrap interval of one model's SUM over another's spanned 0.76-1.22,
+# as a few near-camera targets carry much of the squared error; scoring is cheap.
+QUICK = {"train_scenes": 240, "test_scenes": 200, "epochs": 10, "t_obs": 30, "t_pred": 30}
 FULL = {"train_scenes": 400, "test_scenes": 100, "epochs": 15, "t_obs": 100, "t_pred": 100}
-COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "world_m", "train_windows_per_s")
+COLUMNS = ("SUM", "MSE-D", "MSE-P", "SUM_win", "ADE", "FDE", "world_m", "train_windows_per_s")
 # --cameras random: each clip's camera mount drawn about the default (1.6 m up, 0.05 rad
 # down): height +-0.4 m, pitch +-0.08 rad, roll +-0.03 rad, yaw +-0.1 rad, so a model meets
 # cameras at test time that it never trained on and no model can memorise one mapping.
@@ -93,6 +97,17 @@ def goals(sums: dict[str, float]) -> list[str]:
     return out
 
 
+def reusable(run: Path, name: str, cfg: dict) -> bool:
+    """Whether ``run`` holds a finished training of ``name`` (the epochs asked for, and the
+    model config this code builds by that name: a run from before a default changed is not
+    reused)."""
+    if not (run / "last.pt").is_file():
+        return False
+    blob = checkpoint.read(run / "last.pt")
+    want = model_config(name, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"]).to_dict()
+    return blob.get("epoch") == cfg["epochs"] and blob.get("model_config") == want
+
+
 def fmt(v: float) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
 
@@ -143,11 +158,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.models:
         runs = []
         for seed in range(args.seeds):
-            run = args.work / "runs" / f"{name}-{cfg['t_obs']}-{cfg['epochs']}{cams}-seed{seed}"
+            tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}"
+            run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()
-            done = (run / "last.pt").is_file() and checkpoint.read(run / "last.pt").get(
-                "epoch"
-            ) == cfg["epochs"]  # trained already (same data, epochs and seed): reuse it
+            done = reusable(run, name, cfg)
             code = 0 if done else train_main([
                 "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
                 "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),

@@ -30,12 +30,15 @@ class ModelConfig:
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
-    opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, or cv
+    opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, cv, or mean
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's)
+    huber: float = 0.0  # units: training loss robust past this error (0: the paper's L2)
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
     vpp_reach: float = 0.5  # OST: units from the image centre where the projection is exact
     vpp_margin: float = 0.1  # OST: how far beyond that points may be squashed (both learned)
+    vpp_samples: int = 0  # OST: >0: the VPP gives the mean projection of this many fixed draws
+    vpp_sigma: float = 0.06  # about the denoised position (units, 3 m at 50 m a unit; learned)
     dlt_window: int = 0  # frames either side pooled by the pairs' homography; 0: all of them
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit

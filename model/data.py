@@ -267,6 +267,10 @@ class DataConfig:
     split_seed: int = 0
     index_dir: str | None = None  # sim: where the window index is stored (default DATASET/windows)
     frame: str = "auto"  # sim positions: ego (robot frame, as JRDB), world, or auto (ego if moving)
+    # sim, masked, train split: each window this many times, its target drawn with index seeds
+    # index_seed .. index_seed + masked_draws - 1 (the paper draws the out-of-sight agent at
+    # random in training); valid and test keep the draw of index_seed
+    masked_draws: int = 1
 
 
 def parse_spec(spec: str) -> tuple[str, Path]:
@@ -297,20 +301,28 @@ def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
                 f"{path} has scenes of {frames} frames, fewer than --t-obs + --t-pred = "
                 f"{cfg.t_obs} + {cfg.t_pred}; pass shorter windows or generate longer scenes"
             )
-        index = WindowIndex(
-            ds,
-            protocol=cfg.protocol,
-            config=wc,
-            seed=cfg.index_seed,
-            split=SplitConfig(seed=cfg.split_seed),
-            index_dir=cfg.index_dir,
-        )
-        if len(index) == 0:
-            raise DataError(
-                f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
-                "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
+        if cfg.masked_draws < 1:
+            raise DataError(f"masked_draws must be 1 or more, got {cfg.masked_draws}")
+        draws = cfg.masked_draws if (split == "train" and cfg.protocol == "masked") else 1
+        parts = []
+        for j in range(draws):
+            index = WindowIndex(
+                ds,
+                protocol=cfg.protocol,
+                config=wc,
+                seed=cfg.index_seed + j,
+                split=SplitConfig(seed=cfg.split_seed),
+                index_dir=cfg.index_dir,
             )
-        return SimWindows(index if split == "all" else index.split(split), frame=cfg.frame)
+            if len(index) == 0:
+                raise DataError(
+                    f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
+                    "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
+                )
+            parts.append(
+                SimWindows(index if split == "all" else index.split(split), frame=cfg.frame)
+            )
+        return parts[0] if draws == 1 else torch.utils.data.ConcatDataset(parts)
     from model.real import RealWindows
 
     return RealWindows(path, kind, split, cfg.t_obs, cfg.t_pred, seed=cfg.split_seed)

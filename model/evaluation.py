@@ -2,6 +2,11 @@
 
 Metrics are taken over the whole set at once (not averaged per batch), in pixels (and
 metres for the world-frame error), after inverting each window's normalisation.
+
+MSE-P is taken on the predicted future frames (the forecast alone). The paper's Eq. for the
+decoder's output and the public code's reported ``loss_pred`` cover the whole window
+``t_s:t_p`` instead (observed frames too); that figure is ``MSE-P_win`` (and ``SUM_win`` =
+MSE-D + MSE-P_win), beside the paper's numbers.
 """
 
 from __future__ import annotations
@@ -31,12 +36,15 @@ def evaluate(
     device: torch.device | str = "cpu",
     units: str = "px",
 ) -> dict[str, Any]:
-    """Scores of ``model`` on every out-of-sight agent of ``batches``: SUM, MSE-D, MSE-P
-    (``units``), ADE, FDE, ATE-RMSE, RPE-RMSE (pixels), ``world_m`` (metres, where the data
+    """Scores of ``model`` on every out-of-sight agent of ``batches``: SUM, MSE-D, MSE-P,
+    MSE-P_win and SUM_win (``units``; ``_win``: MSE-P over the whole window, as the public
+    code), ADE, FDE, ATE-RMSE, RPE-RMSE (pixels), ``world_m`` (metres, where the data
     has the exact track and the model a denoised one), ``loss`` (the training objective,
     unit coordinates), ``windows``, ``agents`` and ``seconds``."""
     model.eval()
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("d", "dt", "dm", "f", "ft", "fm")}
+    parts: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("d", "dt", "dm", "f", "ft", "fm", "w", "wt", "wm")
+    }
     world: list[np.ndarray] = []
     loss_sum, n_windows, t0 = 0.0, 0, time.perf_counter()
     for b in batches:
@@ -53,6 +61,9 @@ def evaluate(
         parts["f"].append(_tracks(b.pixels(out.future(To)), agent))
         parts["ft"].append(_tracks(truth[:, :, To:], agent))
         parts["fm"].append(_tracks(ok[:, :, To:], agent).astype(bool))
+        parts["w"].append(_tracks(b.pixels(out.full), agent))
+        parts["wt"].append(_tracks(truth, agent))
+        parts["wm"].append(_tracks(ok, agent).astype(bool))
         if out.positions is not None and bool(b.out_pos_ok.any()):
             pm = b.out_pos_ok[:, :, :To] & agent.unsqueeze(-1)
             err = (b.metres(out.positions) - b.metres(b.out_pos[:, :, :To])).norm(dim=-1)
@@ -61,6 +72,8 @@ def evaluate(
     scores = metrics.ost_scores(
         cat["d"], cat["dt"], cat["f"], cat["ft"], cat["dm"], cat["fm"], units=units
     )
+    scores["MSE-P_win"] = metrics.mse_t(cat["w"], cat["wt"], cat["wm"], units)
+    scores["SUM_win"] = scores["MSE-D"] + scores["MSE-P_win"]
     w = np.concatenate(world) if world else np.zeros(0)
     scores["world_m"] = float(w.mean()) if len(w) else float("nan")
     scores["loss"] = loss_sum / max(n_windows, 1)

@@ -45,19 +45,45 @@ from model.objective import Output
 
 
 class SensorDenoisingEncoder(nn.Module):
-    """``S`` (N, T, 2) unit metres and its validity (N, T) -> ``S_hat`` (N, T, 2)."""
+    """``S`` (N, T, 2) unit metres and its validity (N, T) -> ``S_hat`` (N, T, 2) and, with
+    ``vpp_samples``, the log of a factor (N, T, 2) on the VPP's spread (else None)."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.max_shift = cfg.sde_max_shift
+        self.spread = cfg.vpp_samples > 0
         self.net = Seq2Seq(
-            "transformer", 3, 2, cfg.t_obs, cfg.t_obs, cfg.d_model, cfg.layers, cfg.heads,
-            cfg.dropout, zero_out=True,
+            "transformer", 3, 4 if self.spread else 2, cfg.t_obs, cfg.t_obs, cfg.d_model,
+            cfg.layers, cfg.heads, cfg.dropout, zero_out=True,
         )  # fmt: skip
 
-    def forward(self, s: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, s: torch.Tensor, ok: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         r = self.net(torch.cat([s, ok.unsqueeze(-1).to(s.dtype)], -1))
-        return s + self.max_shift * torch.tanh(r / self.max_shift)  # noise is metres, not tens
+        s_hat = s + self.max_shift * torch.tanh(r[..., :2] / self.max_shift)  # metres, not tens
+        return s_hat, (2.0 * torch.tanh(r[..., 2:] / 2.0) if self.spread else None)
+
+
+def expected_projection(
+    M: torch.Tensor, s: torch.Tensor, sigma: torch.Tensor, eps: torch.Tensor, **squash
+) -> torch.Tensor:
+    """The VPP's mean image point of a position known to about ``sigma``: the mean of the
+    (squashed) projections of ``s + sigma * e`` over the fixed standard-normal draws ``eps``
+    (K, 2). ``M`` (..., T, 3, 3), ``s`` (..., T, 2), ``sigma`` broadcast to ``s`` (units) ->
+    (..., T, 2). The projection is not linear: a fix a few metres off moves a target beside
+    the camera by hundreds of pixels and one 40 m ahead by tens, so the mean-square best
+    image point of a near target lies well inside its projection's spread, and projecting
+    the position alone (``sigma`` 0) overshoots."""
+    pts = s.unsqueeze(-2) + sigma.unsqueeze(-2) * eps  # (..., T, K, 2)
+    Mk = M.unsqueeze(-3).expand(*pts.shape[:-1], 3, 3)
+    return project(Mk, pts, **squash).mean(-2)
+
+
+def _draws(k: int) -> torch.Tensor:
+    """``k`` fixed standard-normal 2-D draws in antithetic pairs (seed 0; any global seed)."""
+    e = torch.randn(max(k // 2, 1), 2, generator=torch.Generator().manual_seed(0))
+    return torch.cat([e, -e])[:k] if k > 1 else torch.zeros(1, 2)
 
 
 class MappingParametersEstimator(nn.Module):
@@ -84,16 +110,20 @@ class MappingParametersEstimator(nn.Module):
 
 def extrapolate(v: torch.Tensor, length: int, prior: str, last: int = 10) -> torch.Tensor:
     """``v`` (B, O, T_obs, 2) followed by ``length - T_obs`` frames that hold its last point
-    (``hold``) or continue its mean velocity over the last ``last`` frames (``cv``)."""
+    (``hold``), continue its mean velocity over the last ``last`` frames (``cv``), or hold
+    its mean over the observed frames (``mean``: the end of a denoised track is its noisiest
+    part, the mean its steadiest)."""
     To = v.shape[2]
     steps = torch.arange(1, length - To + 1, device=v.device, dtype=v.dtype)[None, None, :, None]
+    if prior == "mean":
+        return torch.cat([v, v.mean(2, keepdim=True).expand(-1, -1, length - To, -1)], 2)
     k = min(last, To - 1)
     if prior == "cv" and k > 0:
         vel = ((v[:, :, -1] - v[:, :, -1 - k]) / k).unsqueeze(2)
     elif prior in ("cv", "hold"):
         vel = torch.zeros_like(v[:, :, -1:])
     else:
-        raise ValueError(f"opd_prior must be hold or cv, got {prior!r}")
+        raise ValueError(f"opd_prior must be hold, cv or mean, got {prior!r}")
     return torch.cat([v, v[:, :, -1:] + steps * vel], 2)
 
 
@@ -124,6 +154,13 @@ class OSTModel(nn.Module):
         # softplus above a floor: a margin that reached 0 would stop every gradient beyond it
         self._reach = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_reach - REACH_MIN)))
         self._margin = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_margin - MARGIN_MIN)))
+        # vpp_samples: the VPP's spread (units, per axis; learned, scaled per target and frame
+        # by the SDE) and its fixed draws
+        if cfg.vpp_samples > 0:
+            self._sigma = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_sigma)))
+            self.register_buffer("eps", _draws(cfg.vpp_samples), persistent=False)
+        else:
+            self.eps = None
         # w/o MPE: one matrix for every window and frame (initially the identity).
         self.fixed_m = nn.Parameter(torch.eye(3)) if not cfg.mpe else None
         self.no_vpp = (
@@ -172,12 +209,19 @@ class OSTModel(nn.Module):
         gok = b.out_gps_ok[:, :, :To]
         s = fill_gaps(b.out_gps[:, :, :To], gok)  # (B, O, To, 2)
         if self.sde is not None:  # 1. SDE
-            s_hat = self.sde(s.flatten(0, 1), gok.flatten(0, 1)).unflatten(0, (B, O))
+            s_hat, log_f = self.sde(s.flatten(0, 1), gok.flatten(0, 1))
+            s_hat = s_hat.unflatten(0, (B, O))
+            log_f = log_f.unflatten(0, (B, O)) if log_f is not None else None
         else:
-            s_hat = s
+            s_hat, log_f = s, None
         M = self.camera(b).unsqueeze(1).expand(B, O, To, 3, 3)  # 2. MPE
         if self.no_vpp is None:  # 3. VPP
-            v = project(M, s_hat, **self.squash())
+            if self.eps is None:
+                v = project(M, s_hat, **self.squash())
+            else:  # the mean over the position's spread (vpp_samples)
+                sigma = nn.functional.softplus(self._sigma)
+                sigma = sigma * log_f.exp() if log_f is not None else sigma.expand_as(s_hat)
+                v = expected_projection(M, s_hat, sigma, self.eps, **self.squash())
         else:
             v = self.no_vpp(torch.cat([s_hat, M.flatten(-2)], -1))
         if self.cfg.opd:  # 4. OPD, a residual on the observed frames and their extrapolation

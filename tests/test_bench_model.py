@@ -22,3 +22,22 @@ def test_goal_lines_compare_mean_sums_as_the_issue_states():
         "the oracle camera bounds OST from below: yes",
     ]
     assert goals({"lstm": 1.0}) == []
+
+
+def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_asked_for(tmp_path):
+    from bench.bench_model import reusable
+    from model import checkpoint
+    from model.baselines import build_model
+    from model.config import model_config
+    from model.data import DataConfig
+
+    cfg = {"t_obs": 6, "t_pred": 4, "epochs": 3}
+    assert not reusable(tmp_path, "ost", cfg)  # nothing there
+    model = build_model(model_config("ost", t_obs=6, t_pred=4))
+    checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
+    assert reusable(tmp_path, "ost", cfg)
+    assert not reusable(tmp_path, "ost", {**cfg, "epochs": 4})
+    # a run made under another default (here: another prior of the decoder) is not reused
+    old = build_model(model_config("ost", t_obs=6, t_pred=4, opd_prior="cv"))
+    checkpoint.save(tmp_path / "last.pt", old, DataConfig(), epoch=3)
+    assert not reusable(tmp_path, "ost", cfg)

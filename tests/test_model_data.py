@@ -115,6 +115,29 @@ def test_sim_splits_share_no_scene_and_cover_the_index(sim, tmp_path):
     assert sum(len(d) for d in parts.values()) == len(full)
 
 
+def test_masked_draws_repeat_training_windows_with_other_targets_and_leave_valid_alone(
+    sim, tmp_path
+):
+    cfg = DataConfig(
+        spec=f"sim:{sim}", t_obs=T_OBS, t_pred=T_PRED, stride=5, index_dir=str(tmp_path)
+    )
+    one, three = cfg, DataConfig(**{**cfg.__dict__, "masked_draws": 3})
+    t1, t3 = open_data(one, "train"), open_data(three, "train")
+    n = len(t1)
+    assert len(t3) == 3 * n
+    assert len(open_data(three, "valid")) == len(open_data(one, "valid"))
+    # the first draw is index_seed's, item for item; the others hide other agents
+    firsts = [t3[k] for k in range(n)]
+    assert all(np.array_equal(a["out_vis"], t1[k]["out_vis"]) for k, a in enumerate(firsts))
+    assert all(np.array_equal(t3[k]["key"], t3[n + k]["key"]) for k in range(n))
+    hidden = {
+        d: [tuple(np.round(t3[d * n + k]["out_vis"][0, 0], 6)) for k in range(n)] for d in range(3)
+    }
+    assert hidden[0] != hidden[1] and hidden[0] != hidden[2]
+    with pytest.raises(DataError, match="masked_draws must be 1 or more"):
+        open_data(DataConfig(**{**cfg.__dict__, "masked_draws": 0}), "train")
+
+
 def test_too_short_scenes_and_missing_datasets_say_so(sim, tmp_path):
     with pytest.raises(DataError, match="scenes of 60 frames, fewer than"):
         open_data(DataConfig(spec=f"sim:{sim}", t_obs=50, t_pred=50), "train")

@@ -103,3 +103,32 @@ def test_bad_shapes_and_units_say_so():
     with pytest.raises(ValueError, match="unknown units"):
         M.mse_t(PRED, TRUTH, units="m")
     assert math.isnan(M.mse_t(PRED, TRUTH, np.zeros((1, 3), bool)))
+
+
+def test_evaluation_gives_mse_p_on_the_future_and_over_the_whole_window_by_hand():
+    """A stub model off the truth by known pixels: denoised (6, 8) px (100 px^2), the
+    decoder's observed frames (3, 0) px (9), its future (0, 4) px (16); 6 + 4 frames, so the
+    whole window's MSE-P (the public code's) is (6 * 9 + 4 * 16) / 10 = 11.8 px^2."""
+    from test_model_support import hand_batch
+
+    from model.evaluation import evaluate
+    from model.objective import Output
+
+    b = hand_batch(t_obs=6, t_pred=4)  # 640 x 480 px per unit
+
+    class Stub(torch.nn.Module):
+        def forward(self, batch):
+            px = batch.px[:, None, None, :]
+            off = torch.zeros_like(batch.out_vis)
+            off[:, :, :6] = torch.tensor([3.0, 0.0])
+            off[:, :, 6:] = torch.tensor([0.0, 4.0])
+            den = batch.out_vis[:, :, :6] + torch.tensor([6.0, 8.0]) / px
+            return Output(denoised=den, full=batch.out_vis + off / px, positions=None)
+
+    s = evaluate(Stub(), [b])
+    assert s["MSE-D"] == pytest.approx(100.0, rel=1e-4)
+    assert s["MSE-P"] == pytest.approx(16.0, rel=1e-4)
+    assert s["MSE-P_win"] == pytest.approx(11.8, rel=1e-4)
+    assert s["SUM"] == pytest.approx(116.0, rel=1e-4)
+    assert s["SUM_win"] == pytest.approx(111.8, rel=1e-4)
+    assert s["agents"] == 3  # the padding slot left out

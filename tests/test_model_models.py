@@ -204,3 +204,66 @@ def test_the_world_loss_adds_the_weighted_error_to_the_exact_track():
     b.out_agent[:] = False
     b.out_agent[0, 0] = True
     assert float(losses(out, b, world=1.0)["world"]) == pytest.approx(0.01, rel=1e-5)
+
+
+def test_the_decoders_priors_hold_continue_or_average_the_observed_track_by_hand():
+    from model.ost import extrapolate
+
+    v = torch.tensor([[[[0.0, 0.0], [2.0, 1.0], [4.0, 5.0]]]])  # (1, 1, 3, 2)
+    hold = extrapolate(v, 5, "hold")
+    assert torch.equal(hold[0, 0, 3:], torch.tensor([[4.0, 5.0], [4.0, 5.0]]))
+    cv = extrapolate(v, 5, "cv", last=2)  # velocity ((4, 5) - (0, 0)) / 2 = (2, 2.5)
+    assert torch.allclose(cv[0, 0, 3:], torch.tensor([[6.0, 7.5], [8.0, 10.0]]))
+    mean = extrapolate(v, 5, "mean")  # the observed frames' mean (2, 2)
+    assert torch.allclose(mean[0, 0, 3:], torch.tensor([[2.0, 2.0], [2.0, 2.0]]))
+    assert all(torch.equal(x[:, :, :3], v) for x in (hold, cv, mean))
+    with pytest.raises(ValueError, match="hold, cv or mean"):
+        extrapolate(v, 5, "last")
+
+
+def test_the_huber_loss_is_l2_below_its_threshold_and_linear_past_it_by_hand():
+    from model.objective import masked_mse
+
+    truth = torch.zeros(1, 2, 2)
+    pred = torch.tensor([[[0.1, -0.2], [1.0, -3.0]]])  # per coordinate errors
+    ok = torch.tensor([[True, True]])
+    # L2: (0.01 + 0.04 + 1 + 9) / 4
+    assert float(masked_mse(pred, truth, ok)) == pytest.approx(10.05 / 4)
+    # huber 0.5: 0.01, 0.04 below; 2 * 0.5 * 1 - 0.25 = 0.75, 2 * 0.5 * 3 - 0.25 = 2.75
+    assert float(masked_mse(pred, truth, ok, huber=0.5)) == pytest.approx(3.55 / 4)
+    # an invalid point counts for nothing, whatever its error
+    ok2 = torch.tensor([[True, False]])
+    assert float(masked_mse(pred, truth, ok2, huber=0.5)) == pytest.approx(0.05 / 2)
+
+
+def test_the_expected_projection_averages_the_draws_projections_by_hand():
+    from model.ost import _draws, expected_projection
+
+    # (x, y, 1) -> (x, 1, y): u = x / y, v = 1 / y; the position (0, 2), draws (0, +-1)
+    M = torch.tensor([[1.0, 0, 0], [0, 0, 1], [0, 1, 0]]).expand(1, 3, 3)
+    s = torch.tensor([[0.0, 2.0]])
+    eps = torch.tensor([[0.0, 1.0], [0.0, -1.0]])
+    wide = {"reach": 100.0, "centre": 0.0}
+    got = expected_projection(M, s, torch.ones(1, 2), eps, **wide)
+    # points (0, 3) and (0, 1): v = (1/3 + 1) / 2 = 2/3, where the position projects to 1/2
+    assert torch.allclose(got, torch.tensor([[0.0, 2.0 / 3.0]]))
+    assert torch.allclose(project(M, s, **wide), torch.tensor([[0.0, 0.5]]))
+    assert torch.allclose(
+        expected_projection(M, s, torch.zeros(1, 2), eps, **wide), project(M, s, **wide)
+    )
+    # the draws: fixed whatever the global seed, in antithetic pairs
+    torch.manual_seed(1)
+    a = _draws(8)
+    torch.manual_seed(2)
+    assert torch.equal(a, _draws(8)) and torch.equal(a[:4], -a[4:])
+
+
+def test_ost_with_vpp_samples_learns_a_spread_and_keeps_the_contract():
+    torch.manual_seed(0)
+    b = hand_batch(noise=0.01)
+    model = build_model(model_config("ost", **TINY, vpp_samples=16))
+    assert model.eps.shape == (16, 2) and model.sde.net.out.out_features == 4
+    out = model(b)
+    assert out.denoised.shape == (2, 2, 6, 2) and torch.isfinite(out.full).all()
+    losses(out, b)["loss"].backward()
+    assert model._sigma.grad is not None and bool(model._sigma.grad.abs().sum() > 0)
