@@ -1,5 +1,5 @@
-"""Running a dataset's chunks: in this process, in a local process pool (``--workers``), or
-as tasks on a Ray cluster (``--ray``).
+"""Running a dataset's chunks (all, or the ``--chunks`` range): in this process, in a local
+process pool (``--workers``), or as tasks on a Ray cluster (``--ray``).
 
 Every runner calls ``task(cfg_dict, chunk, out, progress)`` (``simgen.generate.produce_chunk``)
 once per chunk; the task simulates the chunk and writes its shard and record itself, so
@@ -71,6 +71,32 @@ def run_pool(
                 tick(queue.get_nowait(), None)
             for fut in finished:
                 finish(fut.result())
+
+
+def parse_chunks(text: str | None, n_chunks: int) -> range | None:
+    """``--chunks START:END`` as the range of chunk indices (END exclusive; either may be
+    left out, as in a Python slice), checked against the run's ``n_chunks``."""
+    if text is None:
+        return None
+    start, colon, end = text.partition(":")
+    try:
+        lo = int(start) if start.strip() else 0
+        hi = int(end) if end.strip() else n_chunks
+    except ValueError:
+        lo = hi = -1
+    if not colon or lo < 0 or hi < 0:
+        raise SimgenError(
+            f"--chunks {text!r} is not START:END (simulation indices from 0, END exclusive); "
+            "e.g. --chunks 0:5"
+        )
+    if hi > n_chunks or lo >= n_chunks:
+        raise SimgenError(
+            f"--chunks {text} is out of range: this run has {n_chunks} simulations "
+            f"(--n / --scenes-per-sim), so use START:END within 0:{n_chunks}"
+        )
+    if hi <= lo:
+        raise SimgenError(f"--chunks {text} is empty; END must be greater than START")
+    return range(lo, hi)
 
 
 # -- Ray ----------------------------------------------------------------------------------

@@ -24,6 +24,7 @@ from simgen.cluster import (
     RAY_INSTALL,
     Task,
     check_address,
+    parse_chunks,
     ray_available,
     run_pool,
     run_ray,
@@ -269,32 +270,6 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
     return cfg.validate()
 
 
-def parse_chunks(text: str | None, n_chunks: int) -> range | None:
-    """``--chunks START:END`` as the range of chunk indices (END exclusive; either may be
-    left out, as in a Python slice), checked against the run's ``n_chunks``."""
-    if text is None:
-        return None
-    start, colon, end = text.partition(":")
-    try:
-        lo = int(start) if start.strip() else 0
-        hi = int(end) if end.strip() else n_chunks
-    except ValueError:
-        lo = hi = -1
-    if not colon or lo < 0 or hi < 0:
-        raise SimgenError(
-            f"--chunks {text!r} is not START:END (simulation indices from 0, END exclusive); "
-            "e.g. --chunks 0:5"
-        )
-    if hi > n_chunks or lo >= n_chunks:
-        raise SimgenError(
-            f"--chunks {text} is out of range: this run has {n_chunks} simulations "
-            f"(--n / --scenes-per-sim), so use START:END within 0:{n_chunks}"
-        )
-    if hi <= lo:
-        raise SimgenError(f"--chunks {text} is empty; END must be greater than START")
-    return range(lo, hi)
-
-
 # -- driver ---------------------------------------------------------------------------
 def generate(
     cfg: GeneratorConfig,
@@ -351,8 +326,15 @@ def generate(
             bar.update(made - reported[chunk])
             reported[chunk] = made
 
+    # The records are the truth (resume reads them): the manifest is rewritten at most every
+    # max(1 s, 10 rewrites' time), so that its rewrites stay a small share of a long run.
+    next_write = [0.0]  # monotonic seconds
+
     def finish(record: dict[str, Any]) -> None:
-        update_manifest(out, header, add_usable, cache)
+        if time.monotonic() >= next_write[0]:
+            t = time.monotonic()
+            update_manifest(out, header, add_usable, cache)
+            next_write[0] = t + max(1.0, 10 * (time.monotonic() - t))
         bar.update(len(record["scene_ids"]) - reported[record["chunk"]])
         reported[record["chunk"]] = len(record["scene_ids"])
 
