@@ -174,10 +174,12 @@ def setup(args: argparse.Namespace):
 def open_splits(args, data_cfg: DataConfig, world: int):
     """(train, valid) datasets: streamed (:mod:`model.stream`) or in memory, as ``--stream``
     says; a streamed valid set is read whole, in order, by the one rank that validates."""
+    said = None if args.stream == "auto" else want_stream(args.stream, data_cfg, None, world)
     train_ds = open_data(data_cfg, "train")
     if len(train_ds) == 0:
         raise DataError(f"{args.data} has no training windows")
-    if not want_stream(args.stream, data_cfg, train_ds, world):
+    stream = want_stream("auto", data_cfg, train_ds, world) if said is None else said
+    if not stream:
         return train_ds, open_data(data_cfg, "valid")
     cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
     train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame)

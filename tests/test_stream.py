@@ -233,3 +233,24 @@ def test_torchrun_two_ranks_train_on_disjoint_shards(shards12, index, tmp_path):
     assert ev.returncode == 0, ev.stderr[-2000:]
     rows = json.loads((tmp_path / "ev" / "eval.json").read_text())["rows"]
     assert rows[0]["windows"] == len(index) and np.isfinite(rows[0]["SUM"])
+
+
+def test_stream_training_is_seeded_and_refuses_real_pickles(shards12, tmp_path, capsys):
+    from model.train import main
+
+    ix = shards12.parent / "ix"
+    args = ["--data", f"sim:{shards12}", "--index-dir", ix, "--epochs", 2, "--stream", "on",
+            "--buffer", 7, *SMALL]  # fmt: skip
+    for run in ("a", "b"):
+        assert main([*map(str, args), "--out", str(tmp_path / run)]) == 0
+    a, b = (torch.load(tmp_path / r / "last.pt", weights_only=False) for r in ("a", "b"))
+    assert a["step"] == b["step"] == 2 * -(-44 // 4)  # 44 train windows, batch 4, 2 epochs
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
+    bad = ["--data", "jrdb:x.pkl", "--stream", "on", "--out", str(tmp_path / "c")]
+    capsys.readouterr()
+    assert main(bad) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--stream reads sim datasets only" in err
+    assert main([*bad[:3], "maybe", *bad[4:]]) == 2
+    assert "unknown --stream 'maybe'" in capsys.readouterr().err
