@@ -211,6 +211,7 @@ def run(*args, timeout: float = 240) -> subprocess.CompletedProcess:
                           timeout=timeout)  # fmt: skip
 
 
+@pytest.mark.slow  # two torch processes and an evaluation: ~10 s idle, 25 s loaded
 def test_torchrun_two_ranks_train_on_disjoint_shards(shards12, index, tmp_path):
     torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
     out, ix = tmp_path / "ddp", shards12.parent / "ix"
