@@ -258,7 +258,8 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
             if n_steps is not None and k >= n_steps:
                 break
             t = time.perf_counter()
-            keys.update(map(tuple, b.key.tolist()))
+            if world > 1:  # what this rank read (OUT/stream/rank-R.json)
+                keys.update(map(tuple, b.key.tolist()))
             b = b.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
                 parts = losses(net(b), b, world=model.cfg.world_loss)
