@@ -18,6 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ost_env.ahead import AheadProcess, can_start
 from ost_env.config import ConfigError, EnvConfig
 from ost_env.observe import Encoder, Slots
 from ost_env.spaces import type_codes
@@ -29,6 +30,7 @@ from simgen.window_index import FLOAT_FIELDS, SceneWindows, WindowIndex
 # An episode reads its scene once (each is served once per pass), so the reader's cache
 # needs to hold a few scenes only (the current one and the next, read ahead).
 CACHE_BYTES = 16 << 20
+PROCESS_AFTER = 4  # read_ahead="auto": episodes served before the worker process starts
 
 _SOURCES: weakref.WeakSet[ReplaySource] = weakref.WeakSet()  # for the fork hook below
 
@@ -52,22 +54,21 @@ class LazyEpisode(Sequence):
     def __init__(self, source: ReplaySource, scene_id: int):
         self.source, self.scene_id = source, int(scene_id)
         self.ks = source.index.scene_range(scene_id)
-        self._windows: SceneWindows | None = None
+        self._windows: SceneWindows | None = None  # for Window objects only (rendering)
         self._slots: Slots | None = None
         self._encoder: Encoder | None = None  # made with the slots, handed out once
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_windows": None, "_slots": None, "_encoder": None}
 
-    def _scene(self) -> SceneWindows:
-        if self._windows is None:
-            self._windows, self._slots, self._encoder = self.source.prepared(self.scene_id)
-        return self._windows
+    def _arrays(self) -> None:
+        if self._slots is None:
+            self._slots, self._encoder = self.source.prepared(self.scene_id)
 
     def encoder(self, cfg: EnvConfig) -> Encoder:
         """A new :class:`ost_env.observe.Encoder` of the episode's slots under ``cfg`` (the
         one read ahead with them, the first time, if ``cfg`` is the source's)."""
-        self._scene()
+        self._arrays()
         encoder, self._encoder = self._encoder, None
         if encoder is None or cfg != self.source.cfg:
             encoder = Encoder(self._slots, cfg)
@@ -77,12 +78,14 @@ class LazyEpisode(Sequence):
         return len(self.ks)
 
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
-        return self._scene()[j]
+        if self._windows is None:
+            self._windows = self.source.scene_windows(self.scene_id)
+        return self._windows[j]
 
     def slots(self) -> Slots:
         """The episode's windows stacked (:class:`ost_env.observe.Slots`), gathered from the
         scene's rows for all windows at once (the values :class:`Window` holds)."""
-        self._scene()
+        self._arrays()
         return self._slots
 
 
@@ -118,14 +121,17 @@ class ReplaySource:
     per pass instead of once per episode (a shuffle buffer of one shard, as WebDataset's).
     Pickling keeps the order and the position; the dataset is reopened on unpickling.
 
-    Read-ahead: once an episode has its scene, the next scene of the queue is read and
-    stacked in a background thread (Parquet decoding and most numpy work release the GIL)
-    while the agent steps through this one; nothing there draws from ``rng``, so episodes
-    are the same with or without it. The dataset is only touched under a lock.
+    Read-ahead (``read_ahead``): once an episode has its scene, the next scene of the queue
+    is read, stacked and encoded while the agent steps through this one, by a worker process
+    (:mod:`ost_env.ahead`; ``auto`` starts it after :data:`PROCESS_AFTER` episodes, where
+    processes may be started) or a background thread; the next shard's checksums are
+    checked ahead the same way. Nothing there draws from ``rng``, so episodes are the same
+    with or without it. In this process the dataset is only touched under a lock.
     """
 
-    def __init__(self, cfg: EnvConfig):
+    def __init__(self, cfg: EnvConfig, worker: bool = True):
         self.cfg = cfg
+        self.worker = worker  # False: never a worker process (the worker's own source)
         self._open()
         self.queue = np.zeros(0, dtype=np.int64)  # scene positions still to serve
 
@@ -133,45 +139,67 @@ class ReplaySource:
         return {"cfg": self.cfg, "queue": self.queue}
 
     def __setstate__(self, state: dict) -> None:
-        self.cfg = state["cfg"]
+        self.cfg, self.worker = state["cfg"], True
         self._open()
         self.queue = state["queue"]
 
     def _fresh_threads(self) -> None:
-        """No read-ahead running (at opening, and in a forked child, where the thread is gone)."""
+        """No read-ahead running (at opening, and in a forked child, where the thread and the
+        worker process are the parent's)."""
         self._lock = threading.Lock()
         self._pool: ThreadPoolExecutor | None = None
         self._ahead: tuple[int, Future] | None = None  # (scene id, its prepared arrays)
         self._checking: set[int] = set()  # shards whose checksums are checked ahead
+        self._process: AheadProcess | None = None
+        self._served = 0  # episodes served (auto: the worker process after PROCESS_AFTER)
 
-    def _prepare(self, scene_id: int) -> tuple[SceneWindows, Slots, Encoder]:
+    def scene_windows(self, scene_id: int) -> SceneWindows:
         with self._lock:
-            sw = self.index.scene_windows(scene_id)
-        slots = scene_slots(sw, self.cfg.length)
-        return sw, slots, Encoder(slots, self.cfg)
+            return self.index.scene_windows(scene_id)
 
-    def prepared(self, scene_id: int) -> tuple[SceneWindows, Slots, Encoder]:
-        """Scene ``scene_id``'s windows, stacked slots and their encoder (read ahead if it
-        was the next in the queue), and the read-ahead of the scene after it started."""
+    def arrays(self, scene_id: int) -> tuple[Slots, Encoder]:
+        """Scene ``scene_id``'s stacked slots and their encoder, computed here."""
+        slots = scene_slots(self.scene_windows(scene_id), self.cfg.length)
+        return slots, Encoder(slots, self.cfg)
+
+    def _use_process(self) -> AheadProcess | None:
+        """The worker process, started when ``read_ahead`` asks for it (None: the thread)."""
+        mode = self.cfg.read_ahead
+        if self._process is None and self.worker and mode in ("auto", "process"):
+            if (mode == "process" or self._served >= PROCESS_AFTER) and can_start():
+                self._process = AheadProcess(self.cfg)
+        process = self._process
+        return process if process is not None and process.ready else None
+
+    def prepared(self, scene_id: int) -> tuple[Slots, Encoder]:
+        """Scene ``scene_id``'s stacked slots and their encoder (read ahead if it was the
+        next in the queue), and the read-ahead of the scene after it started."""
+        self._served += 1
         ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == scene_id:
+        out = self._process.take(scene_id) if self._process is not None else None
+        if out is None and ahead is not None and ahead[0] == scene_id:
             out = ahead[1].result()
-        else:
-            if ahead is not None:
-                ahead[1].cancel()
-            out = self._prepare(scene_id)
-        if len(self.queue):
-            if self._pool is None:  # one thread reads scenes, the other checks shards
-                self._pool = ThreadPoolExecutor(2, thread_name_prefix="ost-replay-ahead")
+        elif ahead is not None:
+            ahead[1].cancel()
+        if out is None:
+            out = self.arrays(scene_id)
+        if len(self.queue) and self.cfg.read_ahead != "off":
             nxt = int(self.scene_ids[int(self.queue[0])])
-            self._ahead = (nxt, self._pool.submit(self._prepare, nxt))
+            process = self._use_process()
+            if process is None or not process.ask(nxt):
+                if self._pool is None:  # one thread reads scenes, the other checks shards
+                    self._pool = ThreadPoolExecutor(2, thread_name_prefix="ost-replay-ahead")
+                self._ahead = (nxt, self._pool.submit(self.arrays, nxt))
             if self.cfg.verify_checksums:  # the next shard's checksums, long before its turn
                 later = self._shard[self.queue]
                 new = np.flatnonzero(later != later[0])
                 if len(new) and int(later[new[0]]) not in self._checking:
                     self._checking.add(int(later[new[0]]))
                     sid = int(self.scene_ids[int(self.queue[new[0]])])
-                    self._pool.submit(self.dataset.check_files, sid)  # a failure: read again
+                    if process is not None:
+                        process.check(sid)
+                    else:
+                        self._pool.submit(self.dataset.check_files, sid)  # failure: read again
         return out
 
     def _open(self) -> None:
@@ -229,14 +257,19 @@ class ReplaySource:
         return LazyEpisode(self, int(self.scene_ids[j]))
 
     def close(self) -> None:
-        """Stop the read-ahead (waiting for a read in progress)."""
+        """Stop the read-ahead (waiting for a read in progress) and its worker process."""
         pool, self._pool, self._ahead = self._pool, None, None
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
+        process, self._process = self._process, None
+        if process is not None:
+            process.close()
 
 
 def _after_fork() -> None:
     for source in list(_SOURCES):
+        if getattr(source, "_process", None) is not None:
+            source._process.forget()
         source._fresh_threads()
 
 

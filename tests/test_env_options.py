@@ -184,3 +184,36 @@ def test_verify_checksums_checks_each_shard_when_first_read(dataset, tmp_path): 
     trusting = gym.make("OST-Urban-v0", config=replay(copy_, verify_checksums=False))
     obs, _ = trusting.reset(seed=0)
     assert obs["out_mask"].sum() >= 1
+
+
+def test_read_ahead_process_serves_the_same_episodes(dataset):  # noqa: F811
+    """read_ahead="process" (the next scene built in a worker process, ost_env/ahead.py)
+    gives the same observations, rewards and infos as no read-ahead at all, reseeded resets
+    (a scene asked for ahead and then not served) included; the worker serves scenes, and
+    closing the env ends it."""
+    import time
+
+    def run(mode: str, steps: int | None) -> tuple[list, int]:
+        env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead=mode))
+        env.action_space.seed(5)
+        out, k, t0 = [env.reset(seed=5)], 0, time.perf_counter()
+        source = env.unwrapped._source
+        while (k < steps) if steps else (source._process is None or source._process.served < 4):
+            assert time.perf_counter() - t0 < 60, "the worker process served no scene"
+            step = env.step(env.action_space.sample())
+            out.append(step)
+            k += 1
+            if k % 40 == 0:
+                out.append(env.reset(seed=k))  # a new order: the scene asked for is not next
+            elif step[2] or step[3]:
+                out.append(env.reset())
+            if steps is None and source._process is not None and not source._process.ready:
+                time.sleep(0.01)  # give the worker's start a moment
+        proc = source._process._proc if source._process is not None else None
+        env.close()
+        assert proc is None or proc.poll() is not None  # the worker has ended
+        return out, k
+
+    with_worker, k = run("process", None)
+    alone, _ = run("off", k)
+    assert gym.utils.env_checker.data_equivalence(with_worker, alone, exact=True)
