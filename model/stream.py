@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import copy
 import os
-from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,8 +110,6 @@ class StreamWindows(torch.utils.data.IterableDataset):
         self.scene_windows = {int(s): len(index.scene_range(int(s))) for s in scenes}
         # shard chunk -> its scenes with windows here, in id order
         self.shards: dict[int, list[int]] = {}
-        self._records = {int(rec["chunk"]): rec for rec in index.dataset.shards}
-        self._chunk = {int(s): c for c, rec in self._records.items() for s in rec["scene_ids"]}
         for rec in index.dataset.shards:
             mine = sorted(int(s) for s in rec["scene_ids"] if int(s) in self.scene_windows)
             if mine:
@@ -189,25 +186,9 @@ class StreamWindows(torch.utils.data.IterableDataset):
             for r in range(world)
         }
 
-    def _release(self, open_shards: OrderedDict[int, None], chunk: int, keep: int = 8) -> None:
-        """Mark shard ``chunk`` as read now and close the reader's open files (Parquet footers,
-        handles) of all but the ``keep`` shards read last: the reader keeps every file it has
-        opened, which would grow with the dataset (about 0.7 MB a file)."""
-        open_shards[chunk] = None
-        open_shards.move_to_end(chunk)
-        reader = self.index.dataset
-        while len(open_shards) > keep:
-            old, _ = open_shards.popitem(last=False)
-            rec = self._records[old]
-            for f in rec["files"].values():
-                reader._groups.pop(f["path"], None)
-            reader._metas.pop(old, None)
-
     def _windows(self, scenes: list[int], rng: np.random.Generator | None) -> Iterator[Any]:
         """The items of ``scenes``, read one scene at a time (windows permuted by ``rng``)."""
-        open_shards: OrderedDict[int, None] = OrderedDict()
         for sid in scenes:
-            self._release(open_shards, self._chunk[sid])
             sw = self.index.scene_windows(sid)
             order = rng.permutation(len(sw)) if rng is not None else range(len(sw))
             for j in order:

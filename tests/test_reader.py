@@ -81,6 +81,19 @@ def test_cache_is_bounded_by_bytes(tiny_dataset):
         assert (getattr(one[1], name) != -1.0).any(), name
 
 
+def test_open_shard_files_are_bounded(tiny_dataset, monkeypatch):
+    import simgen.dataset.reader as reader
+
+    monkeypatch.setattr(reader, "OPEN_SHARDS", 1)
+    ds = Dataset(tiny_dataset, cache_bytes=0)  # 2 shards: scenes 0, 1 and 2, 3
+    a = ds[0]
+    assert sorted(ds._metas) == [0] and len(ds._groups) == 2  # frames and tracks of shard 0
+    ds[2]
+    assert sorted(ds._metas) == [1] and all("00001" in p for p in ds._groups)  # shard 0 closed
+    assert_scene_equal(a, ds[0])  # and reopened when read again
+    assert sorted(ds._metas) == [0]
+
+
 def test_least_recently_used_shard_goes_first(tmp_path):
     from test_windows import hand_scene, write_dataset
 

@@ -48,6 +48,7 @@ from simgen.errors import SimgenError
 from simgen.scene import Scene
 
 DEFAULT_CACHE_BYTES = 1 << 30  # decoded shards kept in memory (a 100-scene shard is ~100 MB)
+OPEN_SHARDS = 16  # shards whose files a Dataset keeps open (see Dataset._groups)
 _STRINGS = ["agent_id", "agent_type"]  # read as dictionaries: 5x faster than plain strings
 _KEYS = ("scene_id", "frame", "agent_id", "agent_type")  # tracks columns every read keeps
 
@@ -86,8 +87,10 @@ class Dataset:
             OrderedDict()
         )
         self._bytes = 0  # cached_bytes, kept as entries come, grow and go
-        self._groups: dict[str, SceneGroups | None] = {}
-        self._metas: dict[int, dict[int, dict[str, Any]]] = {}
+        # Open shard files (Parquet footer and handle, ~0.7 MB each) and the scenes tables'
+        # rows, for the OPEN_SHARDS shards read last: without a bound they grow with the dataset.
+        self._groups: OrderedDict[str, SceneGroups | None] = OrderedDict()
+        self._metas: OrderedDict[int, dict[int, dict[str, Any]]] = OrderedDict()
 
     @property
     def shards(self) -> list[dict[str, Any]]:
@@ -239,6 +242,9 @@ class Dataset:
                     f"shard {path} has {groups.num_rows} rows, the manifest says {rec['files'][name]['rows']}; rerun with --resume"
                 )
             self._groups[rel] = groups
+            while len(self._groups) > 2 * OPEN_SHARDS:  # frames and tracks of each shard
+                self._groups.popitem(last=False)
+        self._groups.move_to_end(rel)
         return self._groups[rel]
 
     def _scene_alone(
@@ -253,6 +259,9 @@ class Dataset:
         if chunk not in self._metas:
             table = self._read(rec["files"]["scenes"]["path"], rec["files"]["scenes"])
             self._metas[chunk] = {r["scene_id"]: r for r in table.to_pylist()}
+            while len(self._metas) > OPEN_SHARDS:
+                self._metas.popitem(last=False)
+        self._metas.move_to_end(chunk)
         meta = self._metas[chunk][scene_id]
         tables = {}
         wanted = None if columns is None else list(dict.fromkeys((*_KEYS, *columns)))
