@@ -30,8 +30,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from model import checkpoint  # noqa: E402
-from model.config import MODELS, model_config  # noqa: E402
+from model.config import MODELS, ModelConfig, model_config  # noqa: E402
 from model.data import Collate, open_data  # noqa: E402
+from model.errors import DataError  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
 from model.train import main as train_main  # noqa: E402
 
@@ -98,14 +99,18 @@ def goals(sums: dict[str, float]) -> list[str]:
 
 
 def reusable(run: Path, name: str, cfg: dict) -> bool:
-    """Whether ``run`` holds a finished training of ``name`` (the epochs asked for, and the
-    model config this code builds by that name: a run from before a default changed is not
-    reused)."""
+    """Whether ``run`` holds a finished training of ``name``: the epochs asked for, and the
+    model config this code builds by that name (a run from before a default changed is not
+    reused; one from before a field was added, with that field's default, is)."""
     if not (run / "last.pt").is_file():
         return False
     blob = checkpoint.read(run / "last.pt")
-    want = model_config(name, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"]).to_dict()
-    return blob.get("epoch") == cfg["epochs"] and blob.get("model_config") == want
+    want = model_config(name, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"])
+    try:  # fields added since take their defaults
+        got = ModelConfig.from_dict(blob["model_config"])
+    except DataError:  # a field this code no longer knows
+        return False
+    return blob.get("epoch") == cfg["epochs"] and got == want
 
 
 def fmt(v: float) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+
 from bench.bench_model import goals
 
 
@@ -41,3 +43,10 @@ def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_aske
     old = build_model(model_config("ost", t_obs=6, t_pred=4, opd_prior="cv"))
     checkpoint.save(tmp_path / "last.pt", old, DataConfig(), epoch=3)
     assert not reusable(tmp_path, "ost", cfg)
+    # one saved before a field was added (here: huber) is the same model
+    model = build_model(model_config("ost", t_obs=6, t_pred=4))
+    checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
+    blob = checkpoint.read(tmp_path / "last.pt")
+    del blob["model_config"]["huber"]
+    torch.save(blob, tmp_path / "last.pt")
+    assert reusable(tmp_path, "ost", cfg)
