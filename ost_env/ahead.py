@@ -21,6 +21,11 @@ background (a fresh interpreter imports numpy, pyarrow and simgen: about a secon
 used once it says it is up; until then the read-ahead thread does the work. If the worker
 fails, the env's process computes the scene itself (and raises what it raises); a worker
 whose env's process is gone reads the end of its socket and exits.
+
+Not the default (``read_ahead="thread"`` is): the worker takes the env's process's CPU per
+step from ~580 to ~280 us, but pickling the ~2.5 MB of a scene both ways adds ~35 % CPU in
+all, and on a machine whose cores are busy with other work that loses more than the GIL
+costs (bench/bench_env.py at load ~6 on 2 cores: 886 steps/s against 1426 with the thread).
 """
 
 from __future__ import annotations

@@ -30,7 +30,6 @@ from simgen.window_index import FLOAT_FIELDS, SceneWindows, WindowIndex
 # An episode reads its scene once (each is served once per pass), so the reader's cache
 # needs to hold a few scenes only (the current one and the next, read ahead).
 CACHE_BYTES = 16 << 20
-PROCESS_AFTER = 4  # read_ahead="auto": episodes served before the worker process starts
 
 _SOURCES: weakref.WeakSet[ReplaySource] = weakref.WeakSet()  # for the fork hook below
 
@@ -122,11 +121,11 @@ class ReplaySource:
     Pickling keeps the order and the position; the dataset is reopened on unpickling.
 
     Read-ahead (``read_ahead``): once an episode has its scene, the next scene of the queue
-    is read, stacked and encoded while the agent steps through this one, by a worker process
-    (:mod:`ost_env.ahead`; ``auto`` starts it after :data:`PROCESS_AFTER` episodes, where
-    processes may be started) or a background thread; the next shard's checksums are
-    checked ahead the same way. Nothing there draws from ``rng``, so episodes are the same
-    with or without it. In this process the dataset is only touched under a lock.
+    is read, stacked and encoded while the agent steps through this one, by a background
+    thread (``thread``) or a worker process (``process``, :mod:`ost_env.ahead`: the thread
+    until it is up); the next shard's checksums are checked ahead the same way. Nothing
+    there draws from ``rng``, so episodes are the same with or without it. In this process
+    the dataset is only touched under a lock.
     """
 
     def __init__(self, cfg: EnvConfig, worker: bool = True):
@@ -151,7 +150,6 @@ class ReplaySource:
         self._ahead: tuple[int, Future] | None = None  # (scene id, its prepared arrays)
         self._checking: set[int] = set()  # shards whose checksums are checked ahead
         self._process: AheadProcess | None = None
-        self._served = 0  # episodes served (auto: the worker process after PROCESS_AFTER)
 
     def scene_windows(self, scene_id: int) -> SceneWindows:
         with self._lock:
@@ -164,9 +162,8 @@ class ReplaySource:
 
     def _use_process(self) -> AheadProcess | None:
         """The worker process, started when ``read_ahead`` asks for it (None: the thread)."""
-        mode = self.cfg.read_ahead
-        if self._process is None and self.worker and mode in ("auto", "process"):
-            if (mode == "process" or self._served >= PROCESS_AFTER) and can_start():
+        if self._process is None and self.worker and self.cfg.read_ahead == "process":
+            if can_start():
                 self._process = AheadProcess(self.cfg)
         process = self._process
         return process if process is not None and process.ready else None
@@ -174,7 +171,6 @@ class ReplaySource:
     def prepared(self, scene_id: int) -> tuple[Slots, Encoder]:
         """Scene ``scene_id``'s stacked slots and their encoder (read ahead if it was the
         next in the queue), and the read-ahead of the scene after it started."""
-        self._served += 1
         ahead, self._ahead = self._ahead, None
         out = self._process.take(scene_id) if self._process is not None else None
         if out is None and ahead is not None and ahead[0] == scene_id:
