@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
+from queue import Empty
 from typing import Any
 
 from simgen.errors import SimgenError
@@ -48,6 +49,18 @@ def run_serial(
         finish(task(cfg_dict, c, out, lambda chunk: tick(chunk, None)))
 
 
+_queue: Any = None  # in a pool worker: the queue its scenes are reported to
+
+
+def _pool_init(queue: Any) -> None:
+    global _queue
+    _queue = queue
+
+
+def _pool_task(task: Task, cfg_dict: dict, chunk: int, out: str) -> dict[str, Any]:
+    return task(cfg_dict, chunk, out, _queue)
+
+
 def run_pool(
     task: Task,
     cfg_dict: dict,
@@ -57,20 +70,30 @@ def run_pool(
     finish: Finish,
     workers: int,
 ) -> None:
-    """Run the chunks in ``workers`` spawned processes; progress comes back through a queue."""
+    """Run the chunks in ``workers`` spawned processes. Progress comes back through a
+    ``multiprocessing`` queue handed to each worker at its start, whose ``put`` does not
+    wait (a manager's queue, which could travel with each call, makes every ``put`` a round
+    trip to the manager process: one measurement on the loaded 2-core machine, 19.5 s
+    against 14.2 s for a 20-scene chunk)."""
     ctx = get_context("spawn")
-    with (
-        ctx.Manager() as manager,
-        ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool,
-    ):
-        queue = manager.Queue()
-        pending = {pool.submit(task, cfg_dict, c, out, queue) for c in todo}
+    queue = ctx.Queue()
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(todo)),
+        mp_context=ctx,
+        initializer=_pool_init,
+        initargs=(queue,),
+    ) as pool:
+        pending = {pool.submit(_pool_task, task, cfg_dict, c, out) for c in todo}
         while pending:
             finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                tick(queue.get_nowait(), None)
+            while True:
+                try:
+                    tick(queue.get_nowait(), None)
+                except Empty:
+                    break
             for fut in finished:
                 finish(fut.result())
+    queue.close()
 
 
 def parse_chunks(text: str | None, n_chunks: int) -> range | None:

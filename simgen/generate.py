@@ -357,7 +357,8 @@ def generate(
             import ray as ray_module
 
             ray_module.shutdown()
-    return update_manifest(out, header, add_usable, cache)
+        manifest = update_manifest(out, header, add_usable, cache)  # also after an error
+    return manifest
 
 
 @cli_errors
