@@ -17,6 +17,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -255,7 +256,7 @@ def _clip_scene(
     views: list[np.ndarray],
     map_info: MapInfo,
     buildings: BuildingIndex | None,
-    noise_desc,
+    noise_desc: dict[str, Any],
     skipped: Counter,
 ) -> Scene | None:
     """Scene ``sid`` from one camera's clip, or None (counted in ``skipped``) if the clip

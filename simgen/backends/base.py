@@ -57,7 +57,12 @@ class Building:
 
 
 class Backend(Protocol):
-    """One running simulation that steps at the frame rate."""
+    """One running simulation that steps at the frame rate.
+
+    A backend with several cameras in one simulation (SUMO's, ``traffic.egos_per_sim``)
+    also has ``record_egos(n_frames) -> list[FrameBatch]``, one batch per camera from the
+    same steps; its ``record`` is the first camera's batch.
+    """
 
     def start(self) -> None: ...
 
