@@ -12,6 +12,7 @@ traffic.
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from test_scene_contract import (
 )
 
 from simgen import camera as cam
+from simgen.backends.sumo_ego import hand_over
 from simgen.backends.sumo_traffic import EGO_SIZE
 from simgen.chunk import camera_scenes, chunk_junctions, make_backend, static_views
 from simgen.config import (
@@ -222,3 +224,16 @@ def test_walking_robots_are_left_out_of_each_others_batches(tmp_path):
             assert not {batch.ids[a] for a in batch.agent} & {"ego", "ego1"}
     finally:
         backend.close()
+
+
+def test_an_agent_leaving_one_camera_goes_to_the_nearest_other_camera_within_reach():
+    foci = [SimpleNamespace(persons=[], cars=[]) for _ in range(4)]
+    # camera 0 hands over; camera 2 is missing (NaN); cameras 1 and 3 at 50 and 60 m
+    points = np.array([[0.0, 0.0], [50.0, 0.0], [np.nan, np.nan], [0.0, 60.0]])
+    persons, vehicles = object(), object()
+    take = hand_over(0, lambda: points, foci, 70.0, persons)
+    assert take("ped1", persons, np.array([0.0, 0.0]))  # at camera 0 itself: 1 is nearest
+    assert take("car1", vehicles, np.array([0.0, 55.0]))  # 5 m from camera 3
+    assert not take("ped2", persons, np.array([200.0, 0.0]))  # 150 m from every camera
+    assert [f.persons for f in foci] == [[], ["ped1"], [], []]
+    assert [f.cars for f in foci] == [[], [], [], ["car1"]]

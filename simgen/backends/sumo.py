@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
-from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view
+from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view, hand_over
 from simgen.backends.sumo_focus import FIRST_ID, Focus, Street
 from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
@@ -238,20 +238,23 @@ class SumoBackend:
                 junction=spot,
                 walker=bool(self.robots),
                 numbers=numbers,
-                others=None if len(spots) == 1 else self._others(k, spots),
+                hand_over=None if len(spots) == 1 else self._hand_over(k, spots),
                 **args,
             )
             self.foci.append(focus)
             if self.cars:
                 self.cars[k].on_new_route = focus.retarget
 
-    def _others(self, k: int, spots: list[str | None]) -> Callable[[], np.ndarray]:
-        """The points (n, 2) m of every camera but camera ``k``, as a function of now."""
-        if not self.with_ego:
-            xy = np.array([self._street.junction_xy[j] for i, j in enumerate(spots) if i != k])
-            return lambda: xy
-        alive, getter = self._getters[1:5:3] if self.robots else self._getters[0:3:2]
-        return camera_points([e for i, e in enumerate(self.ids) if i != k], alive, getter)
+    def _hand_over(self, k: int, spots: list[str | None]) -> Callable[..., bool]:
+        """Camera ``k``'s hand-over (see :class:`Focus`): an agent goes to the focus of the
+        nearest other camera within ``camera.radius`` of it, if any."""
+        if self.with_ego:
+            alive, getter = self._getters[1:5:3] if self.robots else self._getters[0:3:2]
+            points = camera_points(self.ids, alive, getter)
+        else:
+            xy = np.array([self._street.junction_xy[j] for j in spots])
+            points = lambda: xy  # noqa: E731
+        return hand_over(k, points, self.foci, self.focus_args["reach"], self.libsumo.person)
 
     def close(self) -> None:
         global _active
@@ -407,11 +410,4 @@ class SumoBackend:
         return self.libsumo.simulation.convertGeo(x, y)
 
 
-__all__ = [
-    "EGO",
-    "SimulationRunning",
-    "SumoBackend",
-    "ego_ids",
-    "running_simulation",
-    "write_trips",
-]
+__all__ = ["EGO", "SimulationRunning", "SumoBackend", "running_simulation", "write_trips"]

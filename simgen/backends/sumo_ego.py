@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -28,14 +29,36 @@ def ego_ids(n: int) -> list[str]:
 def camera_points(
     ids: list[str], alive: Callable[[], tuple[str, ...]], position: Callable[[str], tuple]
 ) -> Callable[[], np.ndarray]:
-    """A function of now: the points (n, 2) m of the egos ``ids`` in the simulation
-    (``alive``: the ids of their domain now; ``position``: its position getter)."""
+    """A function of now: the points (n, 2) m of the egos ``ids``, NaN for one not in the
+    simulation (``alive``: the ids of their domain now; ``position``: its position getter)."""
+    gone = (np.nan, np.nan)
 
     def points() -> np.ndarray:
         now = set(alive())
-        return np.array([position(e) for e in ids if e in now], dtype=np.float64).reshape(-1, 2)
+        xy = [position(e) if e in now else gone for e in ids]
+        return np.array(xy, dtype=np.float64).reshape(-1, 2)
 
     return points
+
+
+def hand_over(
+    k: int, points: Callable[[], np.ndarray], foci: list, reach: float, persons: Any
+) -> Callable[[str, Any, np.ndarray], bool]:
+    """Camera ``k``'s hand-over (see :class:`~simgen.backends.sumo_focus.Focus`): an agent
+    goes to the focus (of ``foci``, one per camera) of the nearest other camera within
+    ``reach`` m of it, if any; ``points()`` gives the cameras' points (K, 2) m, NaN for a
+    missing one; ``persons`` is libsumo's person domain (any other is vehicles)."""
+
+    def take(agent: str, domain: Any, at: np.ndarray) -> bool:
+        d = np.nan_to_num(((points() - at) ** 2).sum(axis=1), nan=np.inf)
+        d[k] = np.inf
+        j = int(np.argmin(d))
+        if not d[j] <= reach * reach:
+            return False
+        (foci[j].persons if domain is persons else foci[j].cars).append(agent)
+        return True
+
+    return take
 
 
 def ego_view(whole: FrameBatch, code: int | None, back: float, drop: list[int]) -> FrameBatch:

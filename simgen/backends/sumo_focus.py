@@ -28,6 +28,7 @@ import itertools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -92,11 +93,6 @@ class Street:
         return int((d > np.radians(30)).sum())
 
 
-def _near(points: np.ndarray, xy: np.ndarray, reach: float) -> bool:
-    """Is ``xy`` (2,) within ``reach`` m of one of ``points`` (n, 2)?"""
-    return bool(len(points)) and bool((((points - xy) ** 2).sum(axis=1) <= reach * reach).any())
-
-
 def _heading(edge) -> float:
     (x0, y0), (x1, y1) = edge.getFromNode().getCoord()[:2], edge.getToNode().getCoord()[:2]
     return float(np.arctan2(y1 - y0, x1 - x0))
@@ -122,9 +118,11 @@ class Focus:
         numbers: the counter of new agents' numbers, shared by the foci of one simulation
             (several cameras, ``traffic.egos_per_sim``) so that their ids never collide;
             its own from :data:`FIRST_ID` + 1 if None.
-        others: the other cameras' points (n, 2) m, world frame, or None for one camera:
-            an own agent within ``reach`` of another camera is not removed (it would vanish
-            in that camera's view) but kept, uncounted, until it is far from every camera.
+        hand_over: with several cameras, ``hand_over(agent, domain, xy)`` gives an own
+            agent this focus would remove (``domain``: ``ls.person`` or ``ls.vehicle``; ``xy``
+            (2,) m where it is) to the focus of another camera within ``reach`` of it, and
+            says whether one took it: it stays in the simulation instead of vanishing in
+            that camera's view. None for one camera.
     """
 
     def __init__(
@@ -146,7 +144,7 @@ class Focus:
         junction: str | None = None,
         walker: bool = False,
         numbers: Iterator[int] | None = None,
-        others: Callable[[], np.ndarray] | None = None,
+        hand_over: Callable[[str, Any, np.ndarray], bool] | None = None,
     ):
         self.ls, self.rng, self.street = ls, rng, street
         self.destinations, self.car_destinations = destinations, car_destinations
@@ -161,7 +159,7 @@ class Focus:
         self._escorting: set[str] = set()  # the cars that follow the ego's route
         self._escort_until: dict[str, float] = {}  # simulation time an escort leaves at
         self._numbers = itertools.count(FIRST_ID + 1) if numbers is None else numbers
-        self.others = others
+        self.hand_over = hand_over
 
     # -- where the camera is -----------------------------------------------------------
     def _anchor(self) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -244,11 +242,14 @@ class Focus:
         dist = np.hypot(d[:, 0], d[:, 1])
         gone = (along < -BEHIND) | (dist > self.reach + GONE)
         counts = (dist <= self.reach) & (along >= 0.0)
-        others = None if self.others is None or not gone.any() else self.others()
         owned, counted = [], 0
         for i, a in enumerate(mine):
-            if gone[i] and (others is None or not _near(others, xy[i], self.reach)):
-                domain.remove(a)
+            if gone[i]:
+                if self.hand_over is None or not self.hand_over(a, domain, xy[i]):
+                    domain.remove(a)
+                elif a in self._escorting:  # another camera's now: it leaves this ego's way
+                    self._escorting.discard(a)
+                    self._release(a)
                 continue
             owned.append(a)
             if counts[i]:
