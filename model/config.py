@@ -37,8 +37,9 @@ class ModelConfig:
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
     vpp_reach: float = 0.5  # OST: units from the image centre where the projection is exact
     vpp_margin: float = 0.1  # OST: how far beyond that points may be squashed (both learned)
-    vpp_samples: int = 0  # OST: >0: the VPP gives the mean projection of this many fixed draws
+    vpp_samples: int = 32  # OST: >0: the VPP gives the mean projection of this many fixed draws
     vpp_sigma: float = 0.06  # about the denoised position (units, 3 m at 50 m a unit; learned)
+    # (vpp_samples 0: the projection of the denoised position itself)
     dlt_window: int = 0  # frames either side pooled by the pairs' homography; 0: all of them
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit
@@ -52,12 +53,19 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        """The config a checkpoint stored; a field added since takes the value that gives
+        the model the checkpoint was trained as (``LEGACY``), else its default."""
+        d = {**{k: v for k, v in LEGACY.items() if k not in d}, **d}
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
             raise DataError(f"the checkpoint's model config has unknown fields {unknown}")
         return cls(**d)
 
+
+# fields whose default changed after checkpoints were written without them: the value
+# those checkpoints were trained with
+LEGACY: dict[str, Any] = {"vpp_samples": 0}
 
 # name -> the fields that differ from ModelConfig's defaults
 MODELS: dict[str, dict[str, Any]] = {

@@ -13,7 +13,11 @@ For each out-of-sight agent ``A_o`` of a window, from its noisy sensor track ``S
    one token; a transformer over the frames corrects that homography. ``M`` is a 3 x 3 map
    of ground points (the height is constant, §4.3) to image points.
 3. **Vision-Positioning Projection** (VPP, §4.3): ``V = M · [S_hat, 1]`` with the
-   perspective divide, per frame: the denoised, projected observed trajectory (MSE-D).
+   perspective divide, per frame: the denoised, projected observed trajectory (MSE-D). By
+   default (``vpp_samples`` 32) ``V`` is the *expected* projection: the mean of the
+   projections of fixed draws about ``S_hat`` with a learned spread (per axis, scaled per
+   target and frame by the SDE), since the projection of a position known to a few metres
+   is not the mean-square best image point of a target near the camera.
 4. **Out-of-Sight Prediction Decoder** (OPD, §4.6): ``D_pred(V)``, a transformer from the
    projected observed frames to the whole window's visual trajectory (MSE-P on the future).
 
@@ -51,7 +55,7 @@ class SensorDenoisingEncoder(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.max_shift = cfg.sde_max_shift
-        self.spread = cfg.vpp_samples > 0
+        self.spread = cfg.vpp_samples > 0 and cfg.vpp
         self.net = Seq2Seq(
             "transformer", 3, 4 if self.spread else 2, cfg.t_obs, cfg.t_obs, cfg.d_model,
             cfg.layers, cfg.heads, cfg.dropout, zero_out=True,
@@ -156,7 +160,7 @@ class OSTModel(nn.Module):
         self._margin = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_margin - MARGIN_MIN)))
         # vpp_samples: the VPP's spread (units, per axis; learned, scaled per target and frame
         # by the SDE) and its fixed draws
-        if cfg.vpp_samples > 0:
+        if cfg.vpp_samples > 0 and cfg.vpp:
             self._sigma = nn.Parameter(torch.full((2,), _softplus_inv(cfg.vpp_sigma)))
             self.register_buffer("eps", _draws(cfg.vpp_samples), persistent=False)
         else:

@@ -267,3 +267,12 @@ def test_ost_with_vpp_samples_learns_a_spread_and_keeps_the_contract():
     assert out.denoised.shape == (2, 2, 6, 2) and torch.isfinite(out.full).all()
     losses(out, b)["loss"].backward()
     assert model._sigma.grad is not None and bool(model._sigma.grad.abs().sum() > 0)
+
+
+def test_checkpoints_from_before_the_expected_projection_load_as_point_projections():
+    cfg = model_config("ost", **TINY).to_dict()
+    assert cfg["vpp_samples"] == 32
+    del cfg["vpp_samples"]  # a checkpoint written before the field
+    old = ModelConfig.from_dict(cfg)
+    assert old.vpp_samples == 0 and build_model(old).eps is None
+    assert build_model(model_config("ost-no-vpp", **TINY)).sde.net.out.out_features == 2
