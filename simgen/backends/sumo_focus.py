@@ -17,6 +17,10 @@ once they are far behind:
   so they share its way for a while (:data:`ESCORT_LIFE`) as traffic ahead on the same
   road does; in the kerb lane an escort is a cyclist as often as ``bicycle_share`` says.
 
+With several cameras in one simulation (``traffic.egos_per_sim``) each has its own
+:class:`Focus`; they share the id counter, and an agent one of them would remove while it is
+near another camera is handed to that camera's focus instead.
+
 Every insertion uses the simulation's own generator, so the same seed gives the same
 traffic. Ids follow the trip file's pattern (``ped``/``car`` + digits) from
 :data:`FIRST_ID` on, so the backend types them like any other agent.
