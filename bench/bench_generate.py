@@ -23,6 +23,8 @@ Usage::
     python bench/bench_generate.py --parts phases  # where the generator's time goes
     python bench/bench_generate.py --parts ratio highway  # both backends' ratios in one run
     python bench/bench_generate.py --ray --ray-n 200      # --ray beside --workers 2 (bench_ray.py)
+    python bench/bench_generate.py --egos 1 2 4           # K egos per simulation (bench_egos.py)
+    python bench/bench_generate.py --loader               # loader memory 1x -> 4x (bench_loader.py)
 
 4. highway (only when asked, ``--parts highway``): the highway-env backend's scenes/s on each
    map of ``--highway-maps`` and its ratio to raw highway-env stepping of the same traffic
@@ -413,7 +415,23 @@ def main() -> None:
     p.add_argument(
         "--ray-per-sim", type=int, default=20, help="scenes per simulation there (default 20)"
     )
+    p.add_argument(
+        "--egos",
+        type=int,
+        nargs="+",
+        default=None,
+        help="only: K egos a simulation (bench_egos.py)",
+    )
+    p.add_argument(
+        "--loader",
+        action="store_true",
+        help="only: the model loader's peak memory (bench_loader.py)",
+    )
     a = p.parse_args()
+    here = Path(__file__).resolve().parent
+    if a.egos or a.loader:
+        script = ["bench_egos.py", "--egos", *map(str, a.egos)] if a.egos else ["bench_loader.py"]
+        sys.exit(subprocess.call([sys.executable, str(here / script[0]), *script[1:]]))
     if a.ray:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         from bench.bench_ray import ray_part
