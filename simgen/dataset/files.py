@@ -26,16 +26,40 @@ def sha256(path: Path) -> str:
 
 def scene_runs(table: pa.Table) -> list[int] | None:
     """Row counts of the runs of equal ``scene_id`` in a per-frame table (frames, tracks),
-    or None for a table without frames (scenes) or whose scenes are not contiguous."""
+    or None for a table without frames (scenes) or whose scenes are not contiguous.
+
+    Read chunk by chunk (a shard's table has one chunk a scene): no shard-sized array."""
     if "frame" not in table.column_names or "scene_id" not in table.column_names:
         return None
-    sid = table.column("scene_id").to_numpy()
-    if len(sid) == 0:
-        return None
-    starts = np.flatnonzero(np.diff(sid)) + 1
-    if len(np.unique(sid)) != len(starts) + 1:
-        return None  # a scene's rows in two places
-    return np.diff(np.concatenate([[0], starts, [len(sid)]])).tolist()
+    values: list[int] = []  # each run's scene id
+    counts: list[int] = []  # and its rows
+    for chunk in table.column("scene_id").chunks:
+        sid = chunk.to_numpy()
+        if len(sid) == 0:
+            continue
+        starts = np.flatnonzero(np.diff(sid)) + 1
+        edges = np.concatenate([[0], starts, [len(sid)]])
+        first = 0
+        if values and values[-1] == sid[0]:  # the run goes on from the chunk before
+            counts[-1] += int(edges[1])
+            first = 1
+        values += sid[edges[first:-1]].tolist()
+        counts += np.diff(edges[first:]).tolist()
+    if not values or len(set(values)) != len(values):
+        return None  # no rows, or a scene's rows in two places
+    return counts
+
+
+def chunk_a_run(table: pa.Table) -> bool:
+    """Whether each of :func:`scene_runs`' row groups is one chunk of every column, so that
+    writing ``table`` gives the bytes that writing it as one contiguous chunk gives."""
+    runs = scene_runs(table)
+    lengths = [len(c) for c in table.column(0).chunks] if table.num_columns else []
+    return (
+        runs is not None
+        and runs == lengths
+        and all([len(c) for c in col.chunks] == lengths for col in table.columns)
+    )
 
 
 def write_parquet(table: pa.Table, path: Path) -> None:

@@ -200,7 +200,12 @@ def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
 
 
 def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
-    """One Arrow table of table ``name`` from the :func:`scene_columns` of several scenes."""
+    """One Arrow table of table ``name`` from the :func:`scene_columns` of several scenes.
+
+    Each column is chunked, one chunk a scene, with the scenes' own arrays wrapped as they
+    are (numbers without a copy): no shard-sized array is made, so a shard costs no fresh
+    memory beyond its scenes' columns. The values are those of the concatenation.
+    """
     schema = SCHEMAS[name]
     if not parts:
         return schema.empty_table()
@@ -219,21 +224,25 @@ def columns_table(name: str, parts: list[dict[str, Any]]) -> pa.Table:
         else:
             kind = pa.from_numpy_dtype(np.asarray(first).dtype)
         schema = schema.append(pa.field(extra, kind))
-    cols: dict[str, Any] = {}
+    cols: list[pa.ChunkedArray] = []
     for field in schema:
-        values = [p[field.name] for p in parts]
-        if isinstance(values[0], Strings):
-            cols[field.name] = Strings.concat(values)
-        elif isinstance(values[0], list):
-            cols[field.name] = [v for part in values for v in part]
-        elif pa.types.is_fixed_size_list(field.type):
-            flat_values = np.concatenate(values).reshape(-1)
-            cols[field.name] = pa.FixedSizeListArray.from_arrays(
-                pa.array(flat_values), field.type.list_size
-            )
-        else:
-            cols[field.name] = np.concatenate(values)
-    return pa.table(cols, schema=schema)
+        chunks = [_chunk(p[field.name], field.type) for p in parts]
+        cols.append(pa.chunked_array([c for c in chunks if len(c)], type=field.type))
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
+def _chunk(values: Any, kind: pa.DataType) -> pa.Array:
+    """One scene's column (numpy array, list or :class:`Strings`) as an Arrow array."""
+    if isinstance(values, Strings):
+        return Strings.concat([values])
+    if isinstance(values, list):  # the scenes table's values, one a scene
+        return pa.array(values, type=kind)
+    if pa.types.is_fixed_size_list(kind):
+        flat = np.asarray(values).reshape(-1)
+        return pa.FixedSizeListArray.from_arrays(
+            pa.array(flat, type=kind.value_type), kind.list_size
+        )
+    return pa.array(values, type=kind)
 
 
 class RowGrid:

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from simgen.dataset.files import sha256, shard_name, temporary_name, write_parquet
+from simgen.dataset.files import chunk_a_run, sha256, shard_name, temporary_name, write_parquet
 from simgen.dataset.schemas import TABLES, columns_table, scene_columns
 from simgen.scene import Scene
 
@@ -30,7 +30,9 @@ def write_shard(root: Path, chunk: int, scenes: list[Scene]) -> dict[str, Any]:
             folder = Path(root) / name
             folder.mkdir(parents=True, exist_ok=True)
             tmps[name] = tmp = temporary_name(folder / shard_name(chunk))
-            table = columns_table(name, parts[name])
+            table = columns_table(name, parts[name])  # a chunk a scene
+            if not chunk_a_run(table):  # the scenes table (one row group), or no frames
+                table = table.combine_chunks()
             write_parquet(table, tmp)
             record["files"][name] = {
                 "path": f"{name}/{shard_name(chunk)}",
