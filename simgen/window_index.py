@@ -34,6 +34,7 @@ import pyarrow.parquet as pq
 
 from simgen.dataset.files import atomic_write
 from simgen.dataset.reader import Dataset, SceneRows
+from simgen.dataset.rows import side_by_side
 from simgen.dataset.schemas import EGO_POSE, RowGrid, table_columns
 from simgen.errors import SimgenError
 from simgen.window_cut import Window, assemble, slot_columns, slot_labels
@@ -379,13 +380,8 @@ class SceneWindows(Sequence):
         if not self.ks:  # no window here: nothing to read
             return
         rows = index.dataset.scene_rows(self.scene_id, _TRACK_COLUMNS)
-        R, flags = len(rows.grid.t), rows.stacked(_FLAGS)
-        self.row = rows.grid.grid(np.arange(R), R)  # (T, N) row numbers, R where absent
-        # row R is nothing: NaN floats, False flags; image positions NaN unless in front
-        self.floats = np.concatenate([rows.stacked(_FLOATS), np.full((1, 11), np.nan)])
-        self.floats[np.flatnonzero(~flags[:, 1]), _VISUAL] = np.nan
-        self.flags = np.zeros((R + 1, 4), dtype=bool)  # present, visible, in_front, gps_valid
-        self.flags[:R, 0], self.flags[:R, 1:] = True, flags
+        self.tracks, self.n_rows = rows.tracks, len(rows.grid.t)
+        self.row = rows.grid.grid(np.arange(self.n_rows), self.n_rows)  # (T, N), R: absent
         self.frames = _SceneFrames(rows)
 
     def __len__(self) -> int:
@@ -408,8 +404,10 @@ class SceneWindows(Sequence):
             cols[w, first + k], used[w, first + k] = lists.values[np.repeat(lo, n) + k], True
         t0 = ix._t0[rows]
         t = (t0[:, None] + np.arange(cfg.length))[:, :, None]
-        r = np.where(used[:, None], self.row[t, cols[:, None]], len(self.flags) - 1)
-        return t0, cols, used, self.floats[r], self.flags[r]
+        r = np.where(used[:, None], self.row[t, cols[:, None]], self.n_rows)  # (n, L, S)
+        floats, flags, r = side_by_side(self.tracks, _FLOATS, _FLAGS, r, self.n_rows)
+        np.copyto(floats[:, _VISUAL], np.nan, where=~flags[:, 2:3])  # image: in front only
+        return t0, cols, used, floats[r], flags[r]
 
     def __getitem__(self, j: int) -> Window:  # type: ignore[override]
         k = self.ks[j]

@@ -34,7 +34,7 @@ from simgen.dataset import Dataset, write_shard
 from simgen.errors import SimgenError
 from simgen.scene import Scene
 from simgen.window_cut import Normalisation, cut_window, scene_windows
-from simgen.window_index import SplitConfig, WindowIndex
+from simgen.window_index import FLOAT_FIELDS, SplitConfig, WindowIndex
 from simgen.windows import WindowConfig, choose, classify, classify_scene, count_usable
 
 CFG = WindowConfig(t_obs=4, t_pred=4, stride=2, min_visible=0.75, min_truth=0.5)
@@ -366,6 +366,33 @@ def test_scene_windows_are_the_scenes_windows_in_order(tiny_dataset, tmp_path):
                     want = cut_window(ds.scene(sid), t0, choice, protocol, TINY_CFG)
                     assert_window_equal(windows[j], want)
         assert len(index.scene_range(10**9)) == 0 and len(index.scene_windows(-1)) == 0
+
+
+def test_scene_windows_gather_any_windows_at_once(tiny_dataset, tmp_path):
+    """gather (the env's read of a scene's windows at once, copying only the track rows they
+    use) gives each window's arrays as an in-memory scene cuts them, in any order, repeats
+    included."""
+    ds = Dataset(tiny_dataset)
+    for protocol in ("natural", "masked"):
+        index = WindowIndex(ds, protocol, TINY_CFG, index_dir=tmp_path)
+        for sid in index.scene_ids():
+            sw, sc = index.scene_windows(int(sid)), ds.scene(int(sid))
+            js = [*range(len(sw))][::-1] + [0]
+            t0, cols, used, fl, bl = sw.gather(js)
+            for n, j in enumerate(js):
+                _, start, choice = index.entry(sw.ks[j])
+                w = cut_window(sc, start, choice, protocol, TINY_CFG)
+                assert t0[n] == start and used[n].sum() == w.in_sight.n + w.out_of_sight.n
+
+                def joint(name: str, w=w) -> np.ndarray:
+                    return np.concatenate(
+                        [getattr(w.in_sight, name), getattr(w.out_of_sight, name)], 1
+                    )
+
+                for name, (a, b) in FLOAT_FIELDS.items():
+                    np.testing.assert_array_equal(fl[n, ..., a:b], joint(name))
+                for c, name in enumerate(("present", "visible", "visual_valid", "gps_valid")):
+                    np.testing.assert_array_equal(bl[n, ..., c], joint(name))
 
 
 def test_split_by_scene():

@@ -23,6 +23,7 @@ class SceneGroups:
 
     def __init__(self, file: pq.ParquetFile, groups: dict[int, int]):
         self.file, self.groups = file, groups
+        self.schema = file.schema_arrow  # (made anew by each call of the property)
 
     @classmethod
     def open(cls, path: Path, read_dictionary: list[str]) -> SceneGroups | None:
@@ -53,15 +54,15 @@ class SceneGroups:
         columns or those named."""
         g = self.groups.get(scene_id)
         if g is None:
-            empty = self.file.schema_arrow.empty_table()
+            empty = self.schema.empty_table()
             return empty if columns is None else empty.select(columns)
-        names = self.file.schema_arrow.names if columns is None else list(columns)
+        names = self.schema.names if columns is None else list(columns)
         if "scene_id" not in names:
             return self.file.read_row_group(g, columns=names)
         # the group holds this scene alone (its statistics say so): its scene_id column is
         # made, not decoded (a tenth of the time of a scene's track columns)
         k = names.index("scene_id")
         table = self.file.read_row_group(g, columns=names[:k] + names[k + 1 :])
-        field = self.file.schema_arrow.field("scene_id")
+        field = self.schema.field("scene_id")
         sid = pa.array(np.full(table.num_rows, scene_id), type=field.type)
         return table.add_column(k, field, sid)

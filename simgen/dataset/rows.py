@@ -31,6 +31,7 @@ class SceneRows:
     _stacks: dict[tuple[str, ...], np.ndarray] = field(default_factory=dict)
     # told the bytes of each stacked copy made (the cache holding the scene keeps its total)
     _grow: Callable[[int], None] | None = field(default=None, repr=False, compare=False)
+    _col_bytes: int | None = field(default=None, repr=False, compare=False)
 
     def stacked(self, names: tuple[str, ...]) -> np.ndarray:
         """(R, k) track columns ``names`` side by side (one gather serves them all); kept."""
@@ -48,8 +49,10 @@ class SceneRows:
     @property
     def nbytes(self) -> int:
         """Bytes of the scene's own columns and stacked copies (for a scene read alone)."""
-        cols = [*self.frames.values(), *self.tracks.values()]
-        return sum(nbytes_of(v) for v in cols) + self.extra_bytes
+        if self._col_bytes is None:  # the columns never change: counted once
+            cols = [*self.frames.values(), *self.tracks.values()]
+            self._col_bytes = sum(nbytes_of(v) for v in cols)
+        return self._col_bytes + self.extra_bytes
 
     @property
     def agent_id(self) -> np.ndarray:
@@ -115,3 +118,29 @@ def nbytes_of(v: Any) -> int:
     if isinstance(v, Strings):
         return v.codes.nbytes + sum(len(s) + 50 for s in v.values)  # ~ a Python str's size
     return v.nbytes
+
+
+def side_by_side(
+    tracks: dict[str, Any],
+    floats: tuple[str, ...],
+    flags: tuple[str, ...],
+    r: np.ndarray,
+    n_rows: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The track rows ``r`` (any shape; ``n_rows`` for none) uses, side by side in row order
+    with a row of nothing after them, and ``r`` as places in them: ``floats`` (k + 1,
+    len(floats)) float64 (NaN last), ``present`` then ``flags`` (k + 1, 1 + len(flags)) bool
+    (False last) and the places (``r``'s shape). Only the rows used are copied."""
+    need = np.zeros(n_rows + 1, dtype=bool)
+    need[r] = True
+    rows = np.flatnonzero(need[:n_rows])
+    at = np.empty(n_rows + 1, dtype=np.intp)  # a used row's place (the others never read)
+    at[rows], at[n_rows] = np.arange(len(rows)), len(rows)
+    fl = np.full((len(rows) + 1, len(floats)), np.nan)
+    bl = np.zeros((len(rows) + 1, 1 + len(flags)), dtype=bool)
+    bl[:-1, 0] = True
+    for c, name in enumerate(floats):
+        fl[:-1, c] = tracks[name][rows]
+    for c, name in enumerate(flags):
+        bl[:-1, 1 + c] = tracks[name][rows]
+    return fl, bl, at[r]
