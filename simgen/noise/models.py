@@ -232,16 +232,23 @@ class Spikes(AdditiveModel):
         t, i = np.nonzero(onset)
         direction = rng.normal(size=(len(t), dim))  # one isotropic direction per onset
         direction /= np.sqrt((direction * direction).sum(axis=1, keepdims=True)) + 1e-300
-        start = np.zeros((n_frames, n_agents, dim))
-        start[t, i] = self.magnitude * direction
+        total = np.zeros((n_frames, n_agents, dim))
+        # Only the agents with an onset have an error: the sums run over their columns
+        # (a column's running sums are the same whatever columns lie beside it).
+        cols = np.flatnonzero(onset.any(axis=0))
+        if len(cols) == 0:
+            return total
+        start = np.zeros((n_frames, len(cols), dim))
+        start[t, np.searchsorted(cols, i)] = self.magnitude * direction
         n = self.frames(dt)
         cum = np.cumsum(start, axis=0)
-        count = np.cumsum(onset, axis=0)
-        total = cum.copy()
+        count = np.cumsum(onset[:, cols], axis=0)
+        part = cum.copy()
         if n < n_frames:  # each spike ends n frames after it starts
-            total[n:] -= cum[:-n]
+            part[n:] -= cum[:-n]
             count[n:] -= count[:-n].copy()
-        total[count == 0] = 0.0  # exactly zero between spikes
+        part[count == 0] = 0.0  # exactly zero between spikes
+        total[:, cols] = part
         return total
 
 
