@@ -294,7 +294,7 @@ def want_stream(mode: str, cfg: DataConfig, ds: Any, world_size: int, budget: fl
         if mode == "on" and kind != "sim":
             open_stream(cfg, "train")  # raises the one-sentence refusal
         return mode == "on"
-    if kind != "sim":
+    if kind != "sim" or cfg.masked_draws > 1:  # several draws are not streamed
         return False
     if world_size > 1:
         return True

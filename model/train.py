@@ -68,6 +68,11 @@ def parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--buffer", type=int, default=1024, help="--stream: shuffle buffer, windows")
     p.add_argument("--protocol", default="masked", help="sim: masked (the paper's) or natural")
+    p.add_argument(
+        "--masked-draws", type=int, default=1,
+        help="sim, masked: each training window K times, with targets drawn by K index seeds "
+        "(the paper draws the out-of-sight agent at random in training; default 1)",
+    )  # fmt: skip
     p.add_argument("--t-obs", type=int, default=100, help="observed frames")
     p.add_argument("--t-pred", type=int, default=100, help="predicted frames")
     p.add_argument("--stride", type=int, default=10, help="sim: frames between window starts")
@@ -167,6 +172,7 @@ def setup(args: argparse.Namespace):
     data_cfg = DataConfig(
         spec=args.data, protocol=args.protocol, t_obs=args.t_obs, t_pred=args.t_pred,
         stride=args.stride, split_seed=0, index_dir=args.index_dir, frame=args.frame,
+        masked_draws=args.masked_draws,
     )  # fmt: skip
     return model, data_cfg, None
 
@@ -181,6 +187,11 @@ def open_splits(args, data_cfg: DataConfig, world: int):
     stream = want_stream("auto", data_cfg, train_ds, world) if said is None else said
     if not stream:
         return train_ds, open_data(data_cfg, "valid")
+    if data_cfg.masked_draws > 1 and data_cfg.protocol == "masked":
+        raise DataError(
+            f"--masked-draws {data_cfg.masked_draws} is not streamed (it reads the windows once "
+            "per draw); pass --stream off, or --masked-draws 1"
+        )
     cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
     train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame)
     plain = dataclasses.replace(cfg, shuffle=False, even=False)
@@ -262,7 +273,7 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
                 keys.update(map(tuple, b.key.tolist()))
             b = b.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-                parts = losses(net(b), b, world=model.cfg.world_loss)
+                parts = losses(net(b), b, world=model.cfg.world_loss, huber=model.cfg.huber)
             if opt is not None:
                 opt.zero_grad(set_to_none=True)
                 parts["loss"].backward()

@@ -144,3 +144,37 @@ def test_one_seed_trains_the_same_weights_twice(trained, tmp_path):
         assert main([str(a) for a in args]) == 0
         states.append(torch.load(tmp_path / f"r{k}" / "last.pt", weights_only=False)["state_dict"])
     assert all(torch.equal(states[0][n], states[1][n]) for n in states[0])
+
+
+def _log(out) -> list[dict[str, str]]:
+    import csv
+
+    with open(out / "log.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_huber_and_masked_draws_reach_the_training_loop(trained, tmp_path):
+    from model.train import main
+
+    sim, _, idx = trained
+    base = ["--data", f"sim:{sim}", "--model", "ost", "--epochs", 1, "--seed", 3,
+            "--index-dir", idx, *SMALL]  # fmt: skip
+    runs = {"plain": [], "huber": ["--set", "huber=0.001"], "draws": ["--masked-draws", 2]}
+    logs = {}
+    for name, extra in runs.items():
+        assert main([str(a) for a in [*base, "--out", tmp_path / name, *extra]]) == 0
+        logs[name] = _log(tmp_path / name)[-1]
+    # Past 0.001 units a coordinate's Huber term is 2 h |e| - h^2, far below e^2 for the
+    # errors of an untrained model (0.1-1 units): the logged training loss must fall with it.
+    assert float(logs["huber"]["train_loss"]) < 0.2 * float(logs["plain"]["train_loss"])
+    # Two draws of the masked targets: each training window twice, so about twice the steps.
+    assert int(logs["draws"]["step"]) >= 1.8 * int(logs["plain"]["step"])
+
+
+def test_masked_draws_are_refused_by_the_stream(trained, tmp_path):
+    sim, _, idx = trained
+    proc = run_module(
+        "model.train", "--data", f"sim:{sim}", "--out", tmp_path / "r", "--stream", "on",
+        "--masked-draws", 2, "--index-dir", idx, *SMALL,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "is not streamed" in proc.stderr, proc.stderr
