@@ -10,31 +10,13 @@ from pathlib import Path
 
 import pytest
 from conftest import popen_generate, run_generate
+from test_cli import fails, snapshot
 
 from simgen.dataset import Dataset
 from simgen.dataset.compare import compare_datasets
-from simgen.generate import main
 
 # 6 scenes in 3 simulations of 2.
 FLAGS = ["--n", "6", "--scenes-per-sim", "2", "--frames", "60", "--warmup", "30", "--seed", "5"]
-
-
-def fails(capsys, argv: list) -> str:
-    """main(argv) must fail with one ``error:`` line and exit code 2."""
-    rc = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    lines = err.strip().splitlines()
-    assert rc == 2 and len(lines) == 1 and lines[0].startswith("error: "), (rc, err)
-    assert "Traceback" not in err and out == ""
-    return lines[0]
-
-
-def snapshot(root: Path) -> dict[str, tuple[int, int]]:
-    return {
-        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
