@@ -171,12 +171,13 @@ def test_same_seed_same_50_steps_live(cache):
     assert len({r[-1]["scene_id"] for r in runs[0] if len(r) == 2}) >= 2  # several clips
 
 
-def test_pickle_and_deepcopy_continue_identically(dataset):
-    env = gym.make("OST-Urban-v0", config=replay(dataset)).unwrapped
-    env.reset(seed=4)
+def copies_continue(env: gym.Env, seed: int, n: int) -> list[list]:
+    """Reset ``env`` with ``seed``, step once, pickle and deep-copy it, then step the original
+    and both copies with the same ``n`` actions (resetting where an episode ends): the runs."""
+    env.reset(seed=seed)
     env.step(env.action_space.sample())
     copies = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
-    actions = [env.action_space.sample() for _ in range(20)]
+    actions = [env.action_space.sample() for _ in range(n)]
     runs = []
     for e in [env, *copies]:
         run = []
@@ -186,6 +187,12 @@ def test_pickle_and_deepcopy_continue_identically(dataset):
             if step[2]:
                 run.append(e.reset())
         runs.append(run)
+        e.close()
+    return runs
+
+
+def test_pickle_and_deepcopy_continue_identically(dataset):
+    runs = copies_continue(gym.make("OST-Urban-v0", config=replay(dataset)).unwrapped, 4, 20)
     assert same(runs[0], runs[1]) and same(runs[0], runs[2])
 
 

@@ -6,14 +6,11 @@ The checkers on the live id run in tests/test_env.py (every registered id)."""
 
 from __future__ import annotations
 
-import copy
-import pickle
-
 import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import run_generate
-from test_env import ALLOWED, check_both, rollout, same
+from test_env import ALLOWED, check_both, copies_continue, rollout, same
 
 import ost_env  # noqa: F401  (registers the ids)
 from ost_env.config import ConfigError
@@ -93,21 +90,7 @@ def test_same_seed_same_episodes_and_envs_side_by_side(cache):
 
 @pytest.mark.slow
 def test_live_highway_env_pickles_and_copies_and_continues_identically(cache):
-    env = gym.make("OST-Highway-v0", config=live(cache)).unwrapped
-    env.reset(seed=1)
-    env.step(env.action_space.sample())
-    copies = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
-    actions = [env.action_space.sample() for _ in range(12)]
-    runs = []
-    for e in [env, *copies]:
-        run = []
-        for a in actions:
-            step = e.step(a)
-            run.append(step)
-            if step[2]:
-                run.append(e.reset())
-        runs.append(run)
-        e.close()
+    runs = copies_continue(gym.make("OST-Highway-v0", config=live(cache)).unwrapped, 1, 12)
     assert same(runs[0], runs[1]) and same(runs[0], runs[2])
     assert len({r[-1]["scene_id"] for r in runs[0]}) >= 2  # a new clip recorded after copying
 
