@@ -201,47 +201,29 @@ def project_box_rows(
     Q = np.ascontiguousarray(P.transpose(2, 1, 0))  # (4, 3, M): column, image coordinate, row
     x, y, z = pos.T
     c, s = np.cos(heading), np.sin(heading)
-    # Written into preallocated arrays (out=, in place): the same operations in the same order
-    # as the plain expressions in the comments, without their temporaries and stacking copies.
     axes = np.empty((4, 3, M))
-    a0, a1, a2, a3 = axes
-    np.multiply(Q[0], x, out=a0)  # a0 = Q[0] x + Q[1] y + Q[2] z + Q[3]: the reference point
-    a0 += Q[1] * y
-    a0 += Q[2] * z
-    a0 += Q[3]
-    np.multiply(c, Q[0], out=a1)  # a1 = (l / 2) (c Q[0] + s Q[1]): half-length, along the heading
-    a1 += s * Q[1]
-    a1 *= 0.5 * size[:, 0]
-    np.multiply(c, Q[1], out=a2)  # a2 = (w / 2) (c Q[1] - s Q[0]): half-width, to the left
-    a2 -= s * Q[0]
-    a2 *= 0.5 * size[:, 1]
-    np.multiply(size[:, 2], Q[2], out=a3)  # a3 = h Q[2]: height
+    axes[0] = Q[0] * x + Q[1] * y + Q[2] * z + Q[3]  # the reference point
+    axes[1] = (0.5 * size[:, 0]) * (c * Q[0] + s * Q[1])  # half-length, along the heading
+    axes[2] = (0.5 * size[:, 1]) * (c * Q[1] - s * Q[0])  # half-width, to the left
+    axes[3] = size[:, 2] * Q[2]  # height
     # corners[k] = sum_j _CORNER_SIGNS[k, j] * axes[j], summed in j order as a matrix product
     # does, written out (BLAS threads for an 8 x 4 product cost more than they save): with
     # signs +-1 a product is exact, so a + (-1) b is a - b, and the ground corners' 0 * axes[3]
     # is kept as it is, so even a signed zero comes out as the product's.
-    corners = np.empty((8, 3, M))
+    a0, a1, a2, a3 = axes
     plus, minus = a0 + a1, a0 - a1
-    np.add(plus, a2, out=corners[0])  # the ground corners, in the order of _GROUND_SIGNS
-    np.subtract(plus, a2, out=corners[1])
-    np.subtract(minus, a2, out=corners[2])
-    np.add(minus, a2, out=corners[3])
+    ground = (plus + a2, plus - a2, minus - a2, minus + a2)  # the order of _GROUND_SIGNS
     zero = a3 * 0.0
-    for k in range(4):
-        np.add(corners[k], a3, out=corners[k + 4])  # roof: ground + a3
-        corners[k] += zero  # ground: + 0 a3
-    depth = a0[2].copy()
+    corners = np.stack([g + zero for g in ground] + [g + a3 for g in ground])  # (8, 3, M)
+    depth = axes[0, 2].copy()
     ahead = depth > 0
-    center2d = (a0[:2] / np.where(ahead, depth, 1.0)).T
+    center2d = (axes[0, :2] / np.where(ahead, depth, 1.0)).T
     center2d[~ahead] = np.nan
     w = corners[:, 2]
     front = w.min(axis=0) > 0
     w = np.where(front, w, 1.0)
-    uv = corners[:, :2]  # (8, 2, M) image u, v of each corner, divided in place
-    uv /= w[:, None]
-    box = np.empty((M, 4))
-    np.minimum.reduce(uv, axis=0, out=box[:, :2].T)
-    np.maximum.reduce(uv, axis=0, out=box[:, 2:].T)
+    u, v = corners[:, 0] / w, corners[:, 1] / w
+    box = np.stack([u.min(axis=0), v.min(axis=0), u.max(axis=0), v.max(axis=0)], axis=-1)
     box[~front] = np.nan
     return center2d, box, depth
 
