@@ -8,11 +8,18 @@ panorama, 15 Hz, lidar-like centres; another seed, map and camera than the sim t
 set) exported with ``python -m simgen.export --format jrdb-pkl``. The stand-in shows the
 pipeline and the effect of pre-training across a domain gap; it is not a result on JRDB::
 
-    python bench/bench_sim2real.py                       # stand-in, about 10 min on 2 cores
+    python bench/bench_sim2real.py                       # stand-in, ~20 min on 2 busy cores
     python bench/bench_sim2real.py --real jrdb:JRDB/jrdb.pkl --steps 2000
 
-The sim checkpoint is trained here on ``bench_model.py``'s training set (random cameras)
-unless ``--init CKPT`` names one (its window lengths must match ``--t-obs``/``--t-pred``).
+The sim checkpoint is trained here unless ``--init CKPT`` names one (its window lengths
+must match ``--t-obs``/``--t-pred``): with ``--pretrain sim`` (the default for Vi-Fi) on
+``bench_model.py``'s training set (urban scenes, random pinhole cameras, read as ``sim:``);
+with ``--pretrain jrdb-export`` (the default for a JRDB-layout real set, the stand-in
+included) on ``--preset jrdb`` scenes of another seed exported as a JRDB-layout pickle (the
+panorama's boxes, as a user with real JRDB would pre-train)::
+
+    python bench/bench_sim2real.py                   # stand-in, pre-trained on jrdb-export
+    python bench/bench_sim2real.py --pretrain sim    # pre-trained on urban sim: scenes
 """
 
 from __future__ import annotations
@@ -39,9 +46,9 @@ from model.train import main as train_main  # noqa: E402
 COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE")
 
 
-def standin(work: Path, n: int, seed: int) -> Path:
+def standin(work: Path, n: int, seed: int, name: str = "standin") -> Path:
     """A JRDB-layout pickle of ``--preset jrdb`` scenes (made once, then reused)."""
-    pkl = work / f"standin-jrdb-s{seed}-n{n}.pkl"
+    pkl = work / f"{name}-jrdb-s{seed}-n{n}.pkl"
     if pkl.is_file():
         return pkl
     ds = work / f"jrdb-s{seed}-n{n}"
@@ -69,6 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--init", type=Path, default=None, help="a sim OST checkpoint to start from")
     p.add_argument("--steps", type=int, default=300, help="training steps on the real windows")
     p.add_argument("--pretrain-epochs", type=int, default=30, help="sim epochs (without --init)")
+    p.add_argument(
+        "--pretrain", default="auto", choices=("auto", "sim", "jrdb-export"),
+        help="pre-train on urban sim scenes (sim:) or on exported --preset jrdb scenes (jrdb:); "
+        "auto: jrdb-export for a JRDB-layout real set, else sim",
+    )  # fmt: skip
+    p.add_argument(
+        "--pretrain-scenes", type=int, default=80, help="--pretrain jrdb-export: scenes (seed 3)"
+    )
     p.add_argument("--t-obs", type=int, default=30, help="observed frames")
     p.add_argument("--t-pred", type=int, default=30, help="predicted frames")
     p.add_argument("--standin-scenes", type=int, default=40, help="jrdb scenes of the stand-in")
@@ -85,11 +100,17 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     real = args.real or f"jrdb:{standin(args.work, args.standin_scenes, 7)}"
     init = args.init
-    if init is None:
+    if args.pretrain == "auto":
+        args.pretrain = "jrdb-export" if real.startswith("jrdb:") else "sim"
+    if init is None and args.pretrain == "jrdb-export":
+        data = f"jrdb:{standin(args.work, args.pretrain_scenes, 3, name='pretrain')}"
+    elif init is None:
         sim = ROOT / "data" / "bench-model" / f"train-s0-n80-f{3 * (To + Tp)}-cam"
         generate(sim, 80, 0, 2, 3 * (To + Tp), (To, Tp), RANDOM_CAMERAS)
-        run = args.work / f"sim-ost-{To}-{args.pretrain_epochs}"
-        code = train_main(["--data", f"sim:{sim}", "--model", "ost", "--out", str(run),
+        data = f"sim:{sim}"
+    if init is None:
+        run = args.work / f"{args.pretrain}-ost-{To}-{args.pretrain_epochs}"
+        code = train_main(["--data", data, "--model", "ost", "--out", str(run),
                            "--epochs", str(args.pretrain_epochs), "--seed", str(args.seed),
                            *win])  # fmt: skip
         if code:
@@ -97,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         init = run / "best.pt"
     rows = []
     for name, extra in (("fine-tuned from sim", ["--init", str(init)]), ("from scratch", [])):
-        run = args.work / f"real-{'ft' if extra else 'scratch'}-{args.steps}"
+        tag = f"ft-{args.pretrain if args.init is None else 'init'}" if extra else "scratch"
+        run = args.work / f"real-{tag}-{args.steps}"
         code = train_main(["--data", real, "--model", "ost", "--out", str(run),
                            "--epochs", "100000", "--max-steps", str(args.steps),
                            "--seed", str(args.seed), *extra, *win])  # fmt: skip
@@ -105,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
             return code
         rows.append({"init": name, "steps": args.steps, **score(run / "last.pt", real, To, Tp)})
     kind = "stand-in (--preset jrdb, exported)" if args.real is None else real
-    print(f"real set: {kind}; {To} + {Tp} frames; {args.steps} steps each; "
+    source = str(args.init) if args.init else f"--pretrain {args.pretrain}"
+    print(f"real set: {kind}; pre-trained: {source}; {To} + {Tp} frames; {args.steps} steps each; "
           f"{rows[0]['agents']} test targets; {time.perf_counter() - t0:.0f} s")  # fmt: skip
     print("| OST | steps | " + " | ".join(COLUMNS) + " |")
     print("|---" * (len(COLUMNS) + 2) + "|")
