@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pyarrow as pa
@@ -94,6 +96,29 @@ def popen_generate(args: list[str]) -> subprocess.Popen:
         text=True,
         start_new_session=True,
     )
+
+
+def kill_after_first_shard(proc: subprocess.Popen, out: Path, timeout: float) -> list[int]:
+    """Watch ``out``'s manifest while ``proc`` (from :func:`popen_generate`) runs, and SIGKILL
+    its session as soon as the manifest lists a shard but is not complete; the chunks listed
+    then ([] if the run ended or ``timeout`` seconds passed first). Waits for ``proc``."""
+    listed, deadline = [], time.monotonic() + timeout
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                m = json.loads((Path(out) / "manifest.json").read_text())
+            except (FileNotFoundError, json.JSONDecodeError):
+                m = {"shards": [], "complete": False}
+            if m["shards"] and not m["complete"]:
+                os.killpg(proc.pid, signal.SIGKILL)
+                listed = [r["chunk"] for r in m["shards"]]
+                break
+            time.sleep(0.005)
+    finally:
+        if proc.poll() is None and not listed:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=30)
+    return listed
 
 
 def read_table(root: Path, name: str) -> pa.Table:

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import signal
-import time
 from pathlib import Path
 
 import pyarrow.compute as pc
@@ -15,6 +13,7 @@ import pytest
 from conftest import (
     TINY_FLAGS,
     assert_same_dataset,
+    kill_after_first_shard,
     leftover_tmp,
     manifest_checksums,
     popen_generate,
@@ -158,22 +157,7 @@ def test_sigkill_then_resume_equals_uninterrupted(uninterrupted, tmp_path, worke
     out = tmp_path / "ds"
     args = [*KILL_FLAGS, "--workers", str(workers), "--out", out]
     proc = popen_generate(args)
-    listed, deadline = [], time.monotonic() + 60
-    try:
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                m = json.loads((out / "manifest.json").read_text())
-            except (FileNotFoundError, json.JSONDecodeError):
-                m = {"shards": [], "complete": False}
-            if m["shards"] and not m["complete"]:
-                os.killpg(proc.pid, signal.SIGKILL)
-                listed = [r["chunk"] for r in m["shards"]]
-                break
-            time.sleep(0.005)
-    finally:
-        if proc.poll() is None and not listed:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate(timeout=30)
+    listed = kill_after_first_shard(proc, out, 60)
     assert listed, (
         f"the run ended (rc {proc.returncode}) before it could be killed; raise --n in KILL_FLAGS"
     )

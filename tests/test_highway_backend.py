@@ -10,7 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_same_dataset, leftover_tmp, popen_generate, run_generate
+from conftest import (
+    assert_same_dataset,
+    kill_after_first_shard,
+    leftover_tmp,
+    popen_generate,
+    run_generate,
+)
 from test_dataset import assert_scene_equal
 from test_scene_contract import _assert_reproduced, hand_extrinsic, simulate
 
@@ -330,31 +336,12 @@ def test_an_episode_does_not_depend_on_the_maps_run_before_it_in_the_process():
 
 @pytest.mark.slow
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
-    import os
-    import signal
-    import time
-
     flags = ["--backend", "highway", "--map", "merge", "--n", "6", "--frames", "30",
              "--scenes-per-sim", "1", "--seed", "2", "--quiet"]  # fmt: skip
     run_generate([*flags, "--out", tmp_path / "ref"], timeout=300)
     out = tmp_path / "ds"
     proc = popen_generate([*flags, "--out", out])
-    killed, deadline = False, time.monotonic() + 120
-    try:
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                m = json.loads((out / "manifest.json").read_text())
-            except (FileNotFoundError, json.JSONDecodeError):
-                m = {"shards": [], "complete": False}
-            if m["shards"] and not m["complete"]:
-                os.killpg(proc.pid, signal.SIGKILL)
-                killed = True
-                break
-            time.sleep(0.005)
-    finally:
-        if proc.poll() is None and not killed:
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate(timeout=30)
+    killed = bool(kill_after_first_shard(proc, out, 120))
     assert killed, "the run ended before it could be killed; raise --n"
     assert not json.loads((out / "manifest.json").read_text())["complete"]
     run_generate([*flags, "--out", out, "--resume"], timeout=300)
