@@ -62,8 +62,10 @@ def stack_frames(
     keep = cols >= 0
     flat = frame[keep] * N + cols[keep]
     info = [info_of(i) for i in ids]
-    xyz = np.stack([x[keep], y[keep], np.zeros(len(flat))], axis=1)
-    pos = grid.scatter(flat, (T, N, 3), xyz)
+    pos = np.full(T * N * 3, np.nan)  # (T, N, 3) filled through its flat view
+    base = flat * 3
+    pos[base], pos[base + 1], pos[base + 2] = x[keep], y[keep], 0.0
+    pos = pos.reshape(T, N, 3)
     head = grid.scatter(flat, (T, N), heading[keep])
     present = grid.scatter(flat, (T, N), True, fill=False)
     types = np.array([a.type for a in info], dtype=object)

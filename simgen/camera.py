@@ -214,16 +214,30 @@ def project_box_rows(
     plus, minus = a0 + a1, a0 - a1
     ground = (plus + a2, plus - a2, minus - a2, minus + a2)  # the order of _GROUND_SIGNS
     zero = a3 * 0.0
-    corners = np.stack([g + zero for g in ground] + [g + a3 for g in ground])  # (8, 3, M)
+    corners = [g + zero for g in ground] + [g + a3 for g in ground]  # 8 x (3, M)
     depth = axes[0, 2].copy()
     ahead = depth > 0
     center2d = (axes[0, :2] / np.where(ahead, depth, 1.0)).T
     center2d[~ahead] = np.nan
-    w = corners[:, 2]
-    front = w.min(axis=0) > 0
-    w = np.where(front, w, 1.0)
-    u, v = corners[:, 0] / w, corners[:, 1] / w
-    box = np.stack([u.min(axis=0), v.min(axis=0), u.max(axis=0), v.max(axis=0)], axis=-1)
+    # The box is the corners' image extent, reduced corner by corner in the corners' order
+    # (what a min / max over an (8, M) stack does, without the stack). A row with a corner
+    # at or behind the camera gets NaN, so its quotients are never used.
+    wmin = corners[0][2].copy()
+    for c in corners[1:]:
+        np.minimum(wmin, c[2], out=wmin)
+    front = wmin > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        umin, vmin = corners[0][0] / corners[0][2], corners[0][1] / corners[0][2]
+        umax, vmax = umin.copy(), vmin.copy()
+        u, v = np.empty(M), np.empty(M)  # each corner's quotients
+        for c in corners[1:]:
+            np.divide(c[0], c[2], out=u)
+            np.minimum(umin, u, out=umin)
+            np.maximum(umax, u, out=umax)
+            np.divide(c[1], c[2], out=v)
+            np.minimum(vmin, v, out=vmin)
+            np.maximum(vmax, v, out=vmax)
+    box = np.stack([umin, vmin, umax, vmax], axis=-1)
     box[~front] = np.nan
     return center2d, box, depth
 
