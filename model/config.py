@@ -32,7 +32,8 @@ class ModelConfig:
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
     opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, cv, or mean
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
-    world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's)
+    world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's;
+    # the OST models of MODELS set SIM_SUPERVISION's; it counts nothing on real data)
     huber: float = 0.0  # units: training loss robust past this error (0: the paper's L2)
     sde_max_shift: float = 0.2  # units (10 m at 50 m a unit): the SDE's largest correction
     vpp_reach: float = 0.5  # OST: units from the image centre where the projection is exact
@@ -67,14 +68,25 @@ class ModelConfig:
 # those checkpoints were trained with
 LEGACY: dict[str, Any] = {"vpp_samples": 0}
 
+# OST on sim also learns from the L2 between the SDE's output and the exact clean track
+# (``world_loss``): supervision the paper could not have (it trains through pixels only, as
+# real sets hold no clean track), but a simulator gives it exactly. Trained through pixels
+# only, the SDE drifts metres from the track (14.5 m against 3.8 m for the raw fixes on
+# the quick bench) and removing it helps; kept near the truth it is useful. Where a batch
+# holds no exact track (Vi-Fi, JRDB: ``out_pos_ok`` all False) the term is left out, so
+# the same config trains and fine-tunes on real data as the paper's. ``ost-no-sde`` has no
+# denoised track (its positions are the raw fixes, no weights), so the term would change
+# nothing there and its config leaves it out.
+SIM_SUPERVISION: dict[str, Any] = {"world_loss": 1.0}
+
 # name -> the fields that differ from ModelConfig's defaults
 MODELS: dict[str, dict[str, Any]] = {
-    "ost": {},
+    "ost": {**SIM_SUPERVISION},
     "ost-no-sde": {"sde": False},
-    "ost-no-mpe": {"mpe": False},
-    "ost-no-vpp": {"vpp": False},
-    "ost-no-opd": {"opd": False},
-    "ost-oracle": {"camera": "oracle"},
+    "ost-no-mpe": {"mpe": False, **SIM_SUPERVISION},
+    "ost-no-vpp": {"vpp": False, **SIM_SUPERVISION},
+    "ost-no-opd": {"opd": False, **SIM_SUPERVISION},
+    "ost-oracle": {"camera": "oracle", **SIM_SUPERVISION},
     "rnn": {"arch": "seq", "seq": "rnn"},
     "lstm": {"arch": "seq", "seq": "lstm"},
     "gru": {"arch": "seq", "seq": "gru"},

@@ -49,7 +49,8 @@ def losses(
     truth (Eq. L_Denoise); ``pred``: L2 over the whole window (Eq. L_Pred, as the public
     code, all ``L`` frames); ``loss`` their sum, plus ``world`` times ``world`` (L2 between
     the denoised track and the exact clean track, unit coordinates) where the data has the
-    exact track (sim) and the model a denoised one: supervision only a simulator has.
+    exact track (sim: ``out_pos_ok``; a batch of real windows has none and gets no
+    ``world`` term) and the model a denoised one: supervision only a simulator has.
     ``huber`` > 0 (units) makes ``denoise`` and ``pred`` robust past that error
     (:func:`masked_mse`); the metrics stay the paper's MSE."""
     To = b.t_obs
@@ -57,8 +58,8 @@ def losses(
     d = masked_mse(out.denoised, b.out_vis[:, :, :To], ok[:, :, :To], huber)
     p = masked_mse(out.full, b.out_vis, ok, huber)
     parts = {"loss": d + p, "denoise": d, "pred": p}
-    if world and out.positions is not None:
-        pok = b.out_pos_ok[:, :, :To] & b.out_agent.unsqueeze(-1)
+    pok = b.out_pos_ok[:, :, :To] & b.out_agent.unsqueeze(-1)
+    if world and out.positions is not None and bool(pok.any()):  # none on real data
         parts["world"] = masked_mse(out.positions, b.out_pos[:, :, :To], pok)
         parts["loss"] = parts["loss"] + world * parts["world"]
     return parts

@@ -206,6 +206,29 @@ def test_the_world_loss_adds_the_weighted_error_to_the_exact_track():
     assert float(losses(out, b, world=1.0)["world"]) == pytest.approx(0.01, rel=1e-5)
 
 
+def test_the_world_loss_is_left_out_where_the_batch_holds_no_exact_track():
+    """Real windows (Vi-Fi, JRDB) carry no clean track: the OST config's world weight then
+    adds nothing, so the sim default trains and fine-tunes on real data as the paper's."""
+    from model.objective import Output
+
+    b = hand_batch(noise=0.0)
+    b.out_pos_ok[:] = False
+    out = Output(denoised=b.out_vis[:, :, :6] + 0.1, full=b.out_vis, positions=b.out_pos[:, :, :6])
+    got = losses(out, b, world=1.0)
+    assert "world" not in got
+    assert float(got["loss"]) == pytest.approx(float(losses(out, b)["loss"]))
+
+
+def test_the_ost_models_learn_from_the_exact_track_on_sim_and_the_baselines_do_not():
+    for name in MODELS:
+        w = model_config(name).world_loss
+        if name.startswith("ost") and name != "ost-no-sde":
+            assert w == 1.0, name
+        else:  # the baselines as the paper trains them; no-sde has no denoised track
+            assert w == 0.0, name
+    assert ModelConfig.from_dict({"name": "ost"}).world_loss == 0.0  # old checkpoints
+
+
 def test_the_decoders_priors_hold_continue_or_average_the_observed_track_by_hand():
     from model.ost import extrapolate
 
