@@ -22,7 +22,9 @@ For each out-of-sight agent ``A_o`` of a window, from its noisy sensor track ``S
    projected observed frames to the whole window's visual trajectory (MSE-P on the future).
 
 Losses (:func:`model.objective.losses`): ``L_denoise`` on ``V`` against the hidden visual
-truth over the observed frames, ``L_pred`` over the window. Ablations (``ModelConfig``):
+truth over the observed frames, ``L_pred`` over the window; on sim, the named OST models
+also take the L2 of ``S_hat`` to the exact clean track (``world_loss``,
+:data:`model.config.SIM_SUPERVISION`; no term on real data). Ablations (``ModelConfig``):
 ``sde=False`` projects the noisy track, ``mpe=False`` uses one learned matrix for every
 window and frame, ``vpp=False`` replaces the projection by an MLP on ``[S_hat, M]``,
 ``opd=False`` extrapolates ``V`` with a linear map along time; ``camera="oracle"`` uses the
