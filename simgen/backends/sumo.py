@@ -27,6 +27,7 @@ import numpy as np
 
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view, hand_over
+from simgen.backends.sumo_ego import once_a_step
 from simgen.backends.sumo_focus import FIRST_ID, Focus, Street
 from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
@@ -250,7 +251,7 @@ class SumoBackend:
         nearest other camera within ``camera.radius`` of it, if any."""
         if self.with_ego:
             alive, getter = self._getters[1:5:3] if self.robots else self._getters[0:3:2]
-            points = camera_points(self.ids, alive, getter)
+            points = once_a_step(camera_points(self.ids, alive, getter), self._getters[6])
         else:
             xy = np.array([self._street.junction_xy[j] for j in spots])
             points = lambda: xy  # noqa: E731

@@ -41,6 +41,21 @@ def camera_points(
     return points
 
 
+def once_a_step(points: Callable[[], np.ndarray], now: Callable[[], float]) -> Callable[[], np.ndarray]:
+    """``points`` read at most once a simulation step (``now()``: the simulation time, s):
+    the cameras do not move between two steps, and the foci, which hand agents over in
+    the same step, never add or remove a camera."""
+    cache: list = [None, None]  # the time of the reading, the points (n, 2) m
+
+    def cached() -> np.ndarray:
+        t = now()
+        if cache[1] is None or cache[0] != t:
+            cache[0], cache[1] = t, points()
+        return cache[1]
+
+    return cached
+
+
 def hand_over(
     k: int, points: Callable[[], np.ndarray], foci: list, reach: float, persons: Any
 ) -> Callable[[str, Any, np.ndarray], bool]:
@@ -48,12 +63,20 @@ def hand_over(
     goes to the focus (of ``foci``, one per camera) of the nearest other camera within
     ``reach`` m of it, if any; ``points()`` gives the cameras' points (K, 2) m, NaN for a
     missing one; ``persons`` is libsumo's person domain (any other is vehicles)."""
+    limit = reach * reach
 
     def take(agent: str, domain: Any, at: np.ndarray) -> bool:
-        d = np.nan_to_num(((points() - at) ** 2).sum(axis=1), nan=np.inf)
-        d[k] = np.inf
-        j = int(np.argmin(d))
-        if not d[j] <= reach * reach:
+        # The nearest other camera, the first of equals, in plain floats (a handful of
+        # cameras: numpy's call overhead would cost more than the arithmetic); a missing
+        # camera's NaN distance never wins, as if it were infinite.
+        ax, ay = float(at[0]), float(at[1])
+        best, j = np.inf, -1
+        for m, (px, py) in enumerate(points().tolist()):
+            dx, dy = px - ax, py - ay
+            d = dx * dx + dy * dy
+            if m != k and d < best:
+                best, j = d, m
+        if j < 0 or not best <= limit:
             return False
         (foci[j].persons if domain is persons else foci[j].cars).append(agent)
         return True

@@ -164,6 +164,15 @@ class Focus:
         self._escort_until: dict[str, float] = {}  # simulation time an escort leaves at
         self._numbers = itertools.count(FIRST_ID + 1) if numbers is None else numbers
         self.hand_over = hand_over
+        # The ID-list and position getters of the two domains without libsumo's Python call
+        # layer (as the recording loop reads them), by the domain module's id.
+        raw = getattr(ls, "_libsumo", None)
+        self._getters: dict[int, tuple[Callable, Callable]] = {}
+        for name in ("person", "vehicle"):
+            domain = getattr(ls, name, None)
+            fns = [getattr(raw, f"{name}_{f}", None) for f in ("getIDList", "getPosition")]
+            if domain is not None and None not in fns:
+                self._getters[id(domain)] = (fns[0], fns[1])
 
     # -- where the camera is -----------------------------------------------------------
     def _anchor(self) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -235,18 +244,28 @@ class Focus:
         ego's route); one far behind or far away is removed from the simulation (see
         :data:`BEHIND`), since no camera of this run sees it again.
         """
-        alive = set(domain.getIDList())
+        id_list, position = self._getters.get(id(domain), (domain.getIDList, domain.getPosition))
+        alive = set(id_list())
         mine = [a for a in ids if a in alive]
         if not mine:
             return [], 0
-        # every own agent's position at once (the positions do not change within a step)
-        xy = np.array([domain.getPosition(a) for a in mine], dtype=np.float64).reshape(-1, 2)
-        d = xy - point
-        along = np.full(len(mine), np.inf) if heading is None else (d * heading).sum(axis=1)
-        dist = np.hypot(d[:, 0], d[:, 1])
-        gone = (along < -BEHIND) | (dist > self.reach + GONE)
-        counts = (dist <= self.reach) & (along >= 0.0)
+        # Every own agent's position at once (they do not change within a step), in plain
+        # floats: a focus owns tens of agents, for which numpy's per-call cost exceeds the
+        # arithmetic (the same IEEE operations; np.hypot is libm's, as before).
+        xy = [position(a) for a in mine]
+        px, py = float(point[0]), float(point[1])
+        dx, dy = [x - px for x, _ in xy], [y - py for _, y in xy]
+        dist = np.hypot(dx, dy).tolist()
+        if heading is None:
+            along = [np.inf] * len(mine)
+        else:
+            hx, hy = float(heading[0]), float(heading[1])
+            along = [a * hx + b * hy for a, b in zip(dx, dy, strict=True)]
+        far, near = self.reach + GONE, self.reach
+        gone = [a < -BEHIND or d > far for a, d in zip(along, dist, strict=True)]
+        counts = [d <= near and a >= 0.0 for a, d in zip(along, dist, strict=True)]
         owned, counted = [], 0
+        cars = domain is self.ls.vehicle
         for i, a in enumerate(mine):
             if gone[i]:
                 if self.hand_over is None or not self.hand_over(a, domain, xy[i]):
@@ -258,7 +277,7 @@ class Focus:
             owned.append(a)
             if counts[i]:
                 counted += 1
-            elif domain is self.ls.vehicle and a in self._escorting:
+            elif cars and a in self._escorting:
                 self._escorting.discard(a)
                 self._release(a)
         return owned, counted
