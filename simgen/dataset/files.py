@@ -16,6 +16,49 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 
+# numpy dtypes of the Arrow types a shard's columns use
+_NUMPY_OF = {
+    pa.float64(): np.dtype(np.float64),
+    pa.float32(): np.dtype(np.float32),
+    pa.int64(): np.dtype(np.int64),
+    pa.int32(): np.dtype(np.int32),
+}
+
+
+def arrow_array(values: Any, kind: pa.DataType) -> pa.Array:
+    """A 1-D numpy array, or a list of Python values, as an Arrow array of type ``kind``:
+    the values ``pa.array(values, type=kind)`` gives, made from the values' buffers.
+
+    ``pa.array`` asks pandas whether its argument is a pandas object, which imports pandas
+    (~0.1 s in every process that writes a shard) and costs a few microseconds a column.
+    Numbers of ``kind``'s own dtype are wrapped as they are (a copy only where strided),
+    booleans are packed into a bitmap, strings encoded as UTF-8; anything else (another
+    dtype to cast, a value that is not a string) goes through ``pa.array``.
+    """
+    if isinstance(values, list):
+        if pa.types.is_string(kind) and all(isinstance(v, str) for v in values):
+            data = [v.encode() for v in values]
+            offsets = np.zeros(len(data) + 1, dtype=np.int32)
+            np.cumsum([len(d) for d in data], out=offsets[1:])
+            buffers = [None, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))]
+            return pa.Array.from_buffers(kind, len(data), buffers)
+        dtype = _NUMPY_OF.get(kind)
+        exact = (int,) if dtype is not None and dtype.kind == "i" else (int, float)
+        if dtype is None or not all(type(v) in exact for v in values):
+            return pa.array(values, type=kind)
+        values = np.array(values, dtype=dtype)  # an int out of range raises, as pa.array does
+    values = np.asarray(values)
+    if values.ndim != 1:
+        return pa.array(values, type=kind)
+    if pa.types.is_boolean(kind) and values.dtype == np.bool_:
+        bits = np.packbits(values, bitorder="little")
+        return pa.Array.from_buffers(kind, len(values), [None, pa.py_buffer(bits)])
+    if _NUMPY_OF.get(kind) == values.dtype:
+        data = np.ascontiguousarray(values)
+        return pa.Array.from_buffers(kind, len(data), [None, pa.py_buffer(data)])
+    return pa.array(values, type=kind)
+
+
 def sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -34,7 +77,7 @@ def scene_runs(table: pa.Table) -> list[int] | None:
     values: list[int] = []  # each run's scene id
     counts: list[int] = []  # and its rows
     for chunk in table.column("scene_id").chunks:
-        sid = chunk.to_numpy()
+        sid = _int64_values(chunk)
         if len(sid) == 0:
             continue
         starts = np.flatnonzero(np.diff(sid)) + 1
@@ -48,6 +91,13 @@ def scene_runs(table: pa.Table) -> list[int] | None:
     if not values or len(set(values)) != len(values):
         return None  # no rows, or a scene's rows in two places
     return counts
+
+
+def _int64_values(chunk: pa.Array) -> np.ndarray:
+    """An int64 Arrow array's values as a numpy view (``to_numpy`` imports pandas)."""
+    if chunk.type != pa.int64() or chunk.null_count:
+        return chunk.to_numpy()
+    return np.frombuffer(chunk.buffers()[1], np.int64, len(chunk), 8 * chunk.offset)
 
 
 def chunk_a_run(table: pa.Table) -> bool:

@@ -17,6 +17,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from simgen import grid
+from simgen.dataset.files import arrow_array
 from simgen.errors import SimgenError
 from simgen.scene import Scene
 
@@ -110,10 +111,11 @@ class Strings:
 
     @staticmethod
     def concat(parts: list[Strings]) -> pa.Array:
+        """The parts' strings, row by row, as one Arrow string array (not dictionary-encoded)."""
         offsets = np.cumsum([0] + [len(p.values) for p in parts[:-1]])
         codes = np.concatenate([p.codes + o for p, o in zip(parts, offsets, strict=True)])
-        values = pa.array([v for p in parts for v in p.values], type=pa.string())
-        indices = pa.array(codes.astype(np.int32), type=pa.int32())
+        values = arrow_array([v for p in parts for v in p.values], pa.string())
+        indices = arrow_array(codes.astype(np.int32, copy=False), pa.int32())
         return pa.DictionaryArray.from_arrays(indices, values).dictionary_decode()
 
 
@@ -235,14 +237,12 @@ def _chunk(values: Any, kind: pa.DataType) -> pa.Array:
     """One scene's column (numpy array, list or :class:`Strings`) as an Arrow array."""
     if isinstance(values, Strings):
         return Strings.concat([values])
-    if isinstance(values, list):  # the scenes table's values, one a scene
-        return pa.array(values, type=kind)
-    if pa.types.is_fixed_size_list(kind):
+    if pa.types.is_fixed_size_list(kind):  # (rows, k) numbers, or a list of k-lists
         flat = np.asarray(values).reshape(-1)
         return pa.FixedSizeListArray.from_arrays(
-            pa.array(flat, type=kind.value_type), kind.list_size
+            arrow_array(flat, kind.value_type), kind.list_size
         )
-    return pa.array(values, type=kind)
+    return arrow_array(values, kind)  # numbers, or the scenes table's list of values
 
 
 class RowGrid:
