@@ -7,9 +7,9 @@ agent's first step. Done in a background thread, most of that work still holds t
 process does it beside them. The worker (``python -m ost_env.replay_worker FD``) opens
 its own :class:`ost_env.sources.ReplaySource` of the same config (the dataset, its window
 index) and answers one request at a time over a socket pair
-(:class:`multiprocessing.connection.Connection`, pickles): ``("scene", scene_id)`` -> the
-``(slots, encoder)``, computed by the same code as in the env's own process, so the
-observations are byte-identical; ``("check", scene_id)`` checks that scene's shard's
+(:class:`multiprocessing.connection.Connection`, pickles): ``("scene", scene_id, state)``
+-> the scene's encoder, its draws foreseen from bit-generator ``state``, computed by the
+same code as in the env's own process, so the observations are byte-identical; ``("check", scene_id, None)`` checks that scene's shard's
 checksums in a thread of the worker, ahead of its turn. It draws nothing from the env's
 ``np_random``.
 
@@ -22,10 +22,11 @@ used once it says it is up; until then the read-ahead thread does the work. If t
 fails, the env's process computes the scene itself (and raises what it raises); a worker
 whose env's process is gone reads the end of its socket and exits.
 
-Not the default (``read_ahead="thread"`` is): the worker takes the env's process's CPU per
-step from ~580 to ~280 us, but pickling the ~2.5 MB of a scene both ways adds ~35 % CPU in
-all, and on a machine whose cores are busy with other work that loses more than the GIL
-costs (bench/bench_env.py at load ~6 on 2 cores: 886 steps/s against 1426 with the thread).
+The default ``read_ahead="auto"`` starts it after a few episodes (a short-lived env, a test
+or a checker, starts none) and uses the thread until it is up. It answers with the encoder
+alone (~1.3 MB a scene of `make demo`, the slots' 1.6 MB not kept), whose next episode's draws
+are already foreseen (:meth:`ost_env.observe.Encoder.foresee`), so the env's process is
+left with the steps themselves.
 """
 
 from __future__ import annotations
@@ -72,12 +73,12 @@ def serve(conn: Connection, open_source: Callable[[EnvConfig], Any]) -> None:
                 return
             if msg is None:
                 return
-            kind, scene_id = msg
+            kind, scene_id, state = msg
             if kind == "check":
                 checks.submit(source.dataset.check_files, scene_id)  # a failure: read again
                 continue
-            try:
-                reply: tuple = ("ok", scene_id, source.arrays(scene_id))
+            try:  # the encoder alone: it keeps none of the slots' big arrays
+                reply: tuple = ("ok", scene_id, source.arrays(scene_id, state)[1])
             except Exception:  # the env's process computes it itself and raises there
                 reply = ("failed", scene_id, None)
             try:
@@ -103,7 +104,7 @@ class AheadProcess:
     """A worker process that builds the replay scenes the env asks for ahead (see above).
 
     :meth:`ask` requests a scene (at most one in flight), :meth:`take` returns its
-    ``(slots, encoder)`` (waiting for it) or None (not the scene asked for, not up yet, or
+    encoder (waiting for it) or None (not the scene asked for, not up yet, or
     failed). Started in a background thread; :attr:`ready` tells when it is up. Used from
     one thread (the env's)."""
 
@@ -144,14 +145,15 @@ class AheadProcess:
         self._conn, self._proc = conn, proc
         self.ready = True
 
-    def ask(self, scene_id: int) -> bool:
-        """Request scene ``scene_id`` (and drop an answer not taken); False if not possible."""
+    def ask(self, scene_id: int, state: dict | None = None) -> bool:
+        """Request scene ``scene_id``, its draws foreseen from bit-generator state ``state``
+        (and drop an answer not taken); False if not possible."""
         if not self.ready or self.failed:
             return False
         try:
             if self.asked is not None:
                 self._conn.recv()  # the previous answer, not wanted any more
-            self._conn.send(("scene", int(scene_id)))
+            self._conn.send(("scene", int(scene_id), state))
         except (OSError, EOFError, ValueError):
             self.failed, self.asked = True, None
             return False
@@ -162,12 +164,13 @@ class AheadProcess:
         """Have the worker check scene ``scene_id``'s shard's checksums ahead."""
         if self.ready and not self.failed:
             try:
-                self._conn.send(("check", int(scene_id)))
+                self._conn.send(("check", int(scene_id), None))
             except (OSError, ValueError):
                 self.failed = True
 
-    def take(self, scene_id: int) -> tuple | None:
-        """The ``(slots, encoder)`` of scene ``scene_id`` if it was the one asked for."""
+    def take(self, scene_id: int) -> Any:
+        """The :class:`ost_env.observe.Encoder` of scene ``scene_id`` if it was the one
+        asked for, else None."""
         if self.asked is None or self.failed:
             return None
         asked, self.asked = self.asked, None

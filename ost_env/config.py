@@ -26,7 +26,7 @@ MAPS = {  # the maps of each live backend (simgen's --map)
     "highway": ("highway", "merge", "roundabout", "intersection"),
 }
 SPLITS = ("train", "valid", "test")
-READ_AHEAD = ("thread", "process", "off")
+READ_AHEAD = ("auto", "thread", "process", "off")
 
 
 class ConfigError(SimgenError, ValueError):
@@ -42,7 +42,7 @@ class EnvConfig:
     split: str = "train"  # replay: train | valid | test (simgen's split by scene)
     index_dir: str | None = None  # replay: where the window index goes (default DATASET/windows)
     verify_checksums: bool = True  # replay: check a shard's SHA-256 when first read (~4 ms/MB)
-    read_ahead: str = "thread"  # replay: the next scene prepared in a thread | process | off
+    read_ahead: str = "auto"  # replay: next scene prepared by: auto | thread | process | off
     backend: str = "sumo"  # live: sumo (own libsumo simulation) | highway (highway-env)
     preset: str = "urban"  # live: simgen scenario (urban: ego camera; vifi: fixed camera)
     map: str = "grid"  # live: built once into cache_dir; MAPS[backend] (sumo: grid | spider | rand)

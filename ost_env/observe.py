@@ -34,6 +34,24 @@ from ost_env.spaces import shapes, type_codes
 from simgen.window_cut import Window
 
 
+def copy_rng(rng: np.random.Generator) -> np.random.Generator:
+    """An independent generator in ``rng``'s state (what ``copy.deepcopy`` gives, without
+    seeding a new bit generator from the OS first)."""
+    try:
+        bits = type(rng.bit_generator)(0)
+        bits.state = rng.bit_generator.state
+    except (TypeError, ValueError):  # a bit generator that takes no integer seed
+        return copy.deepcopy(rng)
+    return np.random.Generator(bits)
+
+
+def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
+    """A generator in bit-generator state ``state`` (``rng.bit_generator.state``)."""
+    bits = getattr(np.random, state["bit_generator"])(0)
+    bits.state = state
+    return np.random.Generator(bits)
+
+
 def _rot(yaw: np.ndarray) -> np.ndarray:
     """(L,) -> (L, 2, 2) rotations by ``-yaw`` (world -> a frame whose x axis is at ``yaw``)."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -132,7 +150,11 @@ class Encoder:
     is computed here for every window at once."""
 
     def __init__(self, slots: Slots, cfg: EnvConfig):
-        self.cfg, self.slots, self.shapes = cfg, slots, shapes(cfg)
+        self.cfg, self.shapes = cfg, shapes(cfg)
+        # what a step reads of the slots (the rest is only needed here: not kept, so that an
+        # encoder pickles small, from the read-ahead worker process)
+        self.P, self.ego_pose, self.fps = slots.P, slots.ego_pose, slots.fps
+        self.scene_id, self.t0, self.image_size = slots.scene_id, slots.t0, slots.image_size
         To, A, B = cfg.t_obs, cfg.max_in_sight, cfg.max_out_of_sight
         self.A, self.B = A, B
         W, H = slots.image_size
@@ -142,8 +164,9 @@ class Encoder:
         self.moving = (self.ground.max(axis=1) - self.ground.min(axis=1)).max(axis=-1) > 1e-9
         self.origin = ego[:, To - 1, :2]  # Window.norm.origin
         # sensor-frame points: in-sight fixes, out-of-sight fixes, targets' exact xy, camera
-        pts = [slots.gps, slots.pos[:, :, A:, :2], ego[:, :, None, :2]]
-        self.pts = _zero_nan(np.concatenate(pts, axis=2))
+        self.fixes = slots.gps[:, :To]  # (n, To, S, 2), NaN where not valid (masked then)
+        self.exact = _zero_nan(slots.pos[:, :, A:, :2])  # (n, L, B, 2) the targets' truth
+        self.camera_xy = _zero_nan(ego[:, :, :2])  # (n, L, 2)
         c2, b4 = slots.center2d[:, :To, :A], slots.box2d[:, :To, :A]
         vis = slots.visible[:, :To, :A] & mask[:, None, :A] & _finite(c2)
         box_ok = vis & _finite(b4)
@@ -172,6 +195,28 @@ class Encoder:
         self.present_out = np.swapaxes(slots.present[..., outs], 1, 2)
         self._ahead: tuple | None = None  # (first window, draws, arrays) read ahead
         self._next = -1  # the window whose draw comes next, as read ahead
+        self._foreseen: dict | None = None  # the rng state :meth:`foresee` assumed
+
+    def foresee(self, state: dict[str, Any]) -> None:
+        """Read the draws of every window ahead from a generator in bit-generator state
+        ``state`` (the state ``rng`` is expected to have at the first call, e.g. after the
+        previous episode's draws) and compute their arrays now, e.g. in the read-ahead. The
+        first call uses them only if ``rng`` is in exactly that state."""
+        js = np.arange(len(self))
+        noise = self._draws(rng_from_state(state), js)
+        self._ahead, self._next, self._foreseen = (0, noise, self.drawn(js, noise)), 0, state
+
+    def _draws(self, peek: np.random.Generator, js: np.ndarray) -> np.ndarray:
+        """The (k, L, 3) odometry draws of windows ``js`` from ``peek`` (zero rows for
+        windows that do not move, which draw nothing)."""
+        noise = np.zeros((len(js), self.cfg.length, 3))
+        moving = self.moving[js]
+        noise[moving] = peek.normal(size=(int(moving.sum()), self.cfg.length, 3))
+        return noise
+
+    def draws_made(self, windows: int) -> int:
+        """Normal draws taken from ``rng`` by showing the first ``windows`` windows in order."""
+        return int(self.moving[:windows].sum()) * self.cfg.length * 3
 
     def _final(self, key: str, a: np.ndarray) -> np.ndarray:
         """Observation key ``key`` of every window: clipped to its bounds, its dtype, its
@@ -194,28 +239,28 @@ class Encoder:
         sqrt(dt))`` (yaw a tenth, zero at frame 0); sensor-frame points are ``R(-yaw_t) (p -
         o_t) / gps_scale`` with the frame's ``yaw_t``, ``o_t`` (see the module docstring);
         ``camera`` is ``diag(1/W, 1/H, 1) P`` times the inverse map, scaled to unit depth
-        rows. Cosines are taken window by window, so a window's values do not depend on
-        which others are computed with it."""
-        cfg, sl, A, B, To = self.cfg, self.slots, self.A, self.B, self.cfg.t_obs
+        rows. Every value is computed element by element (numpy's cos and sin included), so
+        a window's values do not depend on which others are computed with it."""
+        cfg, A, To = self.cfg, self.A, self.cfg.t_obs
         ground, moving, scale = self.ground[js], self.moving[js], cfg.gps_scale
-        steps = noise * cfg.odometry_noise * np.sqrt(1.0 / sl.fps)
+        steps = noise * cfg.odometry_noise * np.sqrt(1.0 / self.fps)
         steps[..., 2] *= 0.1
         steps[:, 0] = 0.0
         noisy = np.where(moving[:, None, None], ground + np.cumsum(steps, axis=1), ground)
         k, L = ground.shape[:2]
-        yaw, o = np.zeros((k, L)), np.empty((k, L, 2))
-        R, R0 = np.empty((k, L, 2, 2)), np.empty((k, 2, 2))
-        for i in range(k):
-            mode = resolve_frame(cfg, bool(moving[i]))
-            if mode == "world":
-                o[i] = self.origin[js[i]]
-            elif mode == "window":
-                yaw[i], o[i] = noisy[i, 0, 2], noisy[i, 0, :2]
-            else:
-                yaw[i], o[i] = noisy[i, :, 2], noisy[i, :, :2]
-            R[i], R0[i] = _rot(yaw[i]), _rot(noisy[i, :1, 2])[0]
-        sensor = _rotate(R[:, :, None], self.pts[js] - o[:, :, None]) / scale
-        valid, ego = self.valid[js], sl.ego_pose[js]
+        mode = np.array([resolve_frame(cfg, bool(m)) for m in moving])
+        ego_f, window_f = (mode == "ego")[:, None], (mode == "window")[:, None]
+        first = np.broadcast_to(noisy[:, :1], noisy.shape)
+        yaw = np.where(ego_f, noisy[..., 2], np.where(window_f, first[..., 2], 0.0))
+        origin = np.broadcast_to(self.origin[js][:, None], (k, L, 2))
+        o = np.where(
+            ego_f[..., None], noisy[..., :2], np.where(window_f[..., None], first[..., :2], origin)
+        )
+        R, R0 = _rot(yaw.ravel()).reshape(k, L, 2, 2), _rot(noisy[:, 0, 2])
+        fixes = _rotate(R[:, :To, None], self.fixes[js] - o[:, :To, None]) / scale
+        exact = _rotate(R[:, :, None], self.exact[js] - o[:, :, None]) / scale
+        camera_xy = _rotate(R, self.camera_xy[js] - o) / scale
+        valid, ego = self.valid[js], self.ego_pose[js]
         rel = _rotate(R0[:, None], noisy[:, :To, :2] - noisy[:, :1, :2])
         S = np.zeros((k, L, 4, 4))
         S[..., :2, :2] = scale * np.swapaxes(R, -1, -2)
@@ -223,12 +268,12 @@ class Encoder:
         C = self.DP[js] @ S
         c = C[..., 2, :3]
         camera = C / np.sqrt(np.add.reduce(c * c, axis=-1))[..., None, None]
-        pose = [sensor[:, :, -1], ego[..., 2:3] / scale, _wrap(ego[..., 3:4] - yaw[..., None])]
+        pose = [camera_xy, ego[..., 2:3] / scale, _wrap(ego[..., 3:4] - yaw[..., None])]
         camera_pose = np.concatenate([*pose, ego[..., 4:6]], axis=-1)
-        exact = np.swapaxes(sensor[:, :, A + B : A + 2 * B], 1, 2)
+        exact = np.swapaxes(exact, 1, 2)
         out = {
-            "in_gps": np.where(valid[..., :A, None], sensor[:, :To, :A], 0.0),
-            "out_gps": np.where(valid[..., A:, None], sensor[:, :To, A : A + B], 0.0),
+            "in_gps": np.where(valid[..., :A, None], fixes[:, :, :A], 0.0),
+            "out_gps": np.where(valid[..., A:, None], fixes[:, :, A:], 0.0),
             "ego_motion": np.concatenate(
                 [rel / scale, _wrap(noisy[:, :To, 2:] - noisy[:, :1, 2:])], axis=-1
             ),
@@ -251,10 +296,13 @@ class Encoder:
         when the draw is the one foreseen and the windows come in order (else it computes
         the window alone from the draw)."""
         L, moving = self.cfg.length, bool(self.moving[j])
+        if self._foreseen is not None:  # read ahead for a state: is rng in it?
+            if j != self._ahead[0] or rng.bit_generator.state != self._foreseen:
+                self._ahead = None
+            self._foreseen = None
         if self._ahead is None:
-            peek, js = copy.deepcopy(rng), np.arange(j, len(self))
-            noise = np.zeros((len(js), L, 3))
-            noise[self.moving[js]] = peek.normal(size=(int(self.moving[js].sum()), L, 3))
+            js = np.arange(j, len(self))
+            noise = self._draws(copy_rng(rng), js)
             self._ahead, self._next = (j, noise, self.drawn(js, noise)), j
         start, noise, rows = self._ahead
         draw = rng.normal(size=(L, 3)) if moving else np.zeros((L, 3))
@@ -262,23 +310,22 @@ class Encoder:
             self._next, i = j + 1, j - start
         else:  # not the foreseen draw (rng used elsewhere) or out of order: this one alone
             self._next, rows, i = -1, self.drawn(np.array([j]), draw[None]), 0
-        sl = self.slots
         obs = {
             key: (self.fixed[key][j] if key in self.fixed else rows[key][i]).copy()
             for key in self.shapes
         }
         truth = {
-            "scene_id": int(sl.scene_id[j]),
-            "t0": int(sl.t0[j]),
-            "image_size": (int(sl.image_size[0]), int(sl.image_size[1])),
+            "scene_id": int(self.scene_id[j]),
+            "t0": int(self.t0[j]),
+            "image_size": (int(self.image_size[0]), int(self.image_size[1])),
             "truth_center2d": self.truth_center2d[j].copy(),
             "truth_valid": self.truth_valid[j].copy(),
             "truth_pos": self.truth_pos[j].copy(),
             "truth_sensor": rows["truth_sensor"][i].copy(),
-            "truth_P": sl.P[j].copy(),
+            "truth_P": self.P[j].copy(),
             "truth_camera": rows["truth_camera"][i].copy(),
             "truth_camera_pose": rows["truth_camera_pose"][i].copy(),
-            "truth_ego_pose": sl.ego_pose[j].copy(),
+            "truth_ego_pose": self.ego_pose[j].copy(),
         }
         return obs, truth
 

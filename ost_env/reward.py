@@ -21,21 +21,23 @@ def score(
     pred: np.ndarray, truth: np.ndarray, valid: np.ndarray, t_obs: int, reward_scale: float
 ) -> dict[str, float | int]:
     """The reward and its parts (see the module docstring)."""
-    d = np.asarray(pred, np.float64) - np.asarray(truth, np.float64)
-    d2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]  # np.sum's sum, without its overhead
+    # numpy's reductions called directly (the same sums as .sum()/.mean(), without their
+    # Python wrappers: this runs every step)
+    total = np.add.reduce
+    d = np.subtract(pred, truth, dtype=np.float64)
+    d2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
     d2 = np.where(valid, d2, 0.0)
-    obs, fut = valid[:, :t_obs], valid[:, t_obs:]
-    n_d, n_p = int(obs.sum()), int(fut.sum())
-    mse_d = float(d2[:, :t_obs].sum() / n_d) if n_d else 0.0
-    mse_p = float(d2[:, t_obs:].sum() / n_p) if n_p else 0.0
+    fut = valid[:, t_obs:]
+    n_d, n_p = int(np.count_nonzero(valid[:, :t_obs])), int(np.count_nonzero(fut))
+    mse_d = float(total(d2[:, :t_obs], axis=None) / n_d) if n_d else 0.0
+    mse_p = float(total(d2[:, t_obs:], axis=None) / n_p) if n_p else 0.0
     dist = np.sqrt(d2[:, t_obs:])
-    ade = float(dist.sum() / n_p) if n_p else 0.0
-    has = fut.any(axis=1)
-    if has.any():
-        last = fut.shape[1] - 1 - np.argmax(fut[:, ::-1], axis=1)
-        fde = float(dist[np.flatnonzero(has), last[has]].mean())
-    else:
-        fde = 0.0
+    ade = float(total(dist, axis=None) / n_p) if n_p else 0.0
+    fde = 0.0
+    if n_p:
+        last = np.where(fut, np.arange(fut.shape[1]), -1).max(axis=1)  # -1: none scored
+        agents = np.flatnonzero(last >= 0)
+        fde = float(total(dist[agents, last[agents]]) / len(agents))
     return {
         "reward": -(mse_d + mse_p) / reward_scale,
         "mse_d": mse_d,

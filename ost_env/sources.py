@@ -20,7 +20,7 @@ import numpy as np
 
 from ost_env.ahead import AheadProcess, can_start
 from ost_env.config import ConfigError, EnvConfig
-from ost_env.observe import Encoder, Slots
+from ost_env.observe import Encoder, Slots, copy_rng
 from ost_env.spaces import type_codes
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
@@ -30,6 +30,9 @@ from simgen.window_index import FLOAT_FIELDS, SceneWindows, WindowIndex
 # An episode reads its scene once (each is served once per pass), so the reader's cache
 # needs to hold a few scenes only (the current one and the next, read ahead).
 CACHE_BYTES = 16 << 20
+# read_ahead="auto" starts the worker process after this many episodes: a short-lived env
+# (a test, a checker) never starts one.
+AUTO_EPISODES = 4
 
 _SOURCES: weakref.WeakSet[ReplaySource] = weakref.WeakSet()  # for the fork hook below
 
@@ -56,21 +59,27 @@ class LazyEpisode(Sequence):
         self._windows: SceneWindows | None = None  # for Window objects only (rendering)
         self._slots: Slots | None = None
         self._encoder: Encoder | None = None  # made with the slots, handed out once
+        self._prepared = False  # the source asked for the encoder
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_windows": None, "_slots": None, "_encoder": None}
 
-    def _arrays(self) -> None:
-        if self._slots is None:
-            self._slots, self._encoder = self.source.prepared(self.scene_id)
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update({"_prepared": False, **state})
 
-    def encoder(self, cfg: EnvConfig) -> Encoder:
-        """A new :class:`ost_env.observe.Encoder` of the episode's slots under ``cfg`` (the
-        one read ahead with them, the first time, if ``cfg`` is the source's)."""
-        self._arrays()
+    def encoder(
+        self, cfg: EnvConfig, rng: np.random.Generator | None = None, shown: int | None = None
+    ) -> Encoder:
+        """A new :class:`ost_env.observe.Encoder` of the episode's windows under ``cfg``
+        (the first time, if ``cfg`` is the source's, the one read ahead). ``rng`` (the env's
+        ``np_random``, before the episode's first draw) and ``shown`` (the most windows an
+        episode shows, None: all) let the read-ahead of the next scene foresee its draws."""
+        if not self._prepared:
+            self._prepared = True
+            self._slots, self._encoder = self.source.prepared(self.scene_id, rng, shown)
         encoder, self._encoder = self._encoder, None
         if encoder is None or cfg != self.source.cfg:
-            encoder = Encoder(self._slots, cfg)
+            encoder = Encoder(self.slots(), cfg)
         return encoder
 
     def __len__(self) -> int:
@@ -84,7 +93,10 @@ class LazyEpisode(Sequence):
     def slots(self) -> Slots:
         """The episode's windows stacked (:class:`ost_env.observe.Slots`), gathered from the
         scene's rows for all windows at once (the values :class:`Window` holds)."""
-        self._arrays()
+        if self._slots is None:
+            self._slots = scene_slots(
+                self.source.scene_windows(self.scene_id), self.source.cfg.length
+            )
         return self._slots
 
 
@@ -150,29 +162,56 @@ class ReplaySource:
         self._ahead: tuple[int, Future] | None = None  # (scene id, its prepared arrays)
         self._checking: set[int] = set()  # shards whose checksums are checked ahead
         self._process: AheadProcess | None = None
+        self._served = 0  # episodes prepared (read_ahead="auto" starts the worker after a few)
 
     def scene_windows(self, scene_id: int) -> SceneWindows:
         with self._lock:
             return self.index.scene_windows(scene_id)
 
-    def arrays(self, scene_id: int) -> tuple[Slots, Encoder]:
-        """Scene ``scene_id``'s stacked slots and their encoder, computed here."""
+    def arrays(self, scene_id: int, state: dict | None = None) -> tuple[Slots, Encoder]:
+        """Scene ``scene_id``'s stacked slots and their encoder, computed here; with
+        ``state``, the encoder's draws foreseen from that bit-generator state
+        (:meth:`ost_env.observe.Encoder.foresee`)."""
         slots = scene_slots(self.scene_windows(scene_id), self.cfg.length)
-        return slots, Encoder(slots, self.cfg)
+        encoder = Encoder(slots, self.cfg)
+        if state is not None:
+            encoder.foresee(state)
+        return slots, encoder
 
     def _use_process(self) -> AheadProcess | None:
-        """The worker process, started when ``read_ahead`` asks for it (None: the thread)."""
-        if self._process is None and self.worker and self.cfg.read_ahead == "process":
-            if can_start():
-                self._process = AheadProcess(self.cfg)
+        """The worker process, started when ``read_ahead`` asks for it (``process``; ``auto``:
+        after :data:`AUTO_EPISODES` episodes) and used once it is up (None: the thread)."""
+        mode = self.cfg.read_ahead
+        wanted = mode == "process" or (mode == "auto" and self._served > AUTO_EPISODES)
+        if self._process is None and self.worker and wanted and can_start():
+            self._process = AheadProcess(self.cfg)
         process = self._process
         return process if process is not None and process.ready else None
 
-    def prepared(self, scene_id: int) -> tuple[Slots, Encoder]:
-        """Scene ``scene_id``'s stacked slots and their encoder (read ahead if it was the
-        next in the queue), and the read-ahead of the scene after it started."""
+    def _next_state(
+        self, rng: np.random.Generator | None, encoder: Encoder, shown: int | None
+    ) -> dict | None:
+        """The bit-generator state ``rng`` will be in at the next episode's first draw if
+        this episode (``encoder``'s) shows ``shown`` windows (all if None) and nothing else
+        draws from it; None without ``rng``."""
+        if rng is None:
+            return None
+        peek = copy_rng(rng)
+        n = encoder.draws_made(len(encoder) if shown is None else min(shown, len(encoder)))
+        peek.normal(size=n)  # the draws' count, as the encoder makes them
+        return peek.bit_generator.state
+
+    def prepared(
+        self, scene_id: int, rng: np.random.Generator | None = None, shown: int | None = None
+    ) -> tuple[Slots | None, Encoder]:
+        """Scene ``scene_id``'s stacked slots (None if made in the worker process) and its
+        encoder (read ahead if it was the next in the queue), and the read-ahead of the
+        scene after it started, its draws foreseen from ``rng`` (see
+        :meth:`LazyEpisode.encoder`)."""
         ahead, self._ahead = self._ahead, None
-        out = self._process.take(scene_id) if self._process is not None else None
+        self._served += 1
+        got = self._process.take(scene_id) if self._process is not None else None
+        out = (None, got) if got is not None else None
         if out is None and ahead is not None and ahead[0] == scene_id:
             out = ahead[1].result()
         elif ahead is not None:
@@ -181,11 +220,12 @@ class ReplaySource:
             out = self.arrays(scene_id)
         if len(self.queue) and self.cfg.read_ahead != "off":
             nxt = int(self.scene_ids[int(self.queue[0])])
+            state = self._next_state(rng, out[1], shown)
             process = self._use_process()
-            if process is None or not process.ask(nxt):
+            if process is None or not process.ask(nxt, state):
                 if self._pool is None:  # one thread reads scenes, the other checks shards
                     self._pool = ThreadPoolExecutor(2, thread_name_prefix="ost-replay-ahead")
-                self._ahead = (nxt, self._pool.submit(self.arrays, nxt))
+                self._ahead = (nxt, self._pool.submit(self.arrays, nxt, state))
             if self.cfg.verify_checksums:  # the next shard's checksums, long before its turn
                 later = self._shard[self.queue]
                 new = np.flatnonzero(later != later[0])

@@ -83,6 +83,10 @@ class UrbanEnv(gym.Env):
         self._j = 0
         self._obs: dict[str, np.ndarray] | None = None
         self._truth: dict[str, Any] = {}
+        self._ended = False  # the episode terminated
+        # windows an episode shows before its reset, as the last one cut short showed (None:
+        # all): the replay read-ahead foresees the next episode's draws from it
+        self._shown: int | None = None
 
     def _build_spaces(self) -> None:
         self.observation_space = observation_space(self.config)
@@ -117,12 +121,15 @@ class UrbanEnv(gym.Env):
                 self.config = new
                 self._build_spaces()
         self._check_source()
+        if self._obs is not None and not self._ended:  # cut short, e.g. by TimeLimit
+            self._shown = self._j + 1
         if seed is not None or self._fresh:
             self._source.restart(self.np_random)
             self._fresh = False
         self._episode = self._source.episode(self.np_random)
         self._encoder = None
         self._j = 0
+        self._ended = False
         self._scored = None
         self._show(0)
         if self.render_mode == "human":
@@ -155,6 +162,7 @@ class UrbanEnv(gym.Env):
             self._scored = (self._episode[self._j], pred)
         scored = {"scored_scene_id": truth["scene_id"], "scored_t0": truth["t0"]}
         terminated = self._j + 1 >= len(self._episode)
+        self._ended = terminated
         if terminated:  # the scored window again, as new arrays (callers keep what they get)
             self._obs = {k: v.copy() for k, v in self._obs.items()}
             self._truth = copy.deepcopy(self._truth)
@@ -193,7 +201,7 @@ class UrbanEnv(gym.Env):
         if self._encoder is None:  # the episode's arrays, stacked once
             encoder = getattr(self._episode, "encoder", None)  # replay: read ahead
             if encoder is not None:
-                self._encoder = encoder(self.config)
+                self._encoder = encoder(self.config, self.np_random, self._shown)
             else:
                 slots = getattr(self._episode, "slots", None)
                 slots = slots() if slots else stack_windows(list(self._episode))

@@ -1,0 +1,114 @@
+"""The replay read-ahead: the next episode's odometry draws foreseen, and ``read_ahead="auto"``.
+
+The read-ahead prepares the next scene's encoder while the agent steps, its draws included:
+it foresees the state ``np_random`` will be in at the next episode's first draw (this
+episode's draws made, as many windows shown as the last episode cut short showed). These
+tests check that the foresight is right whenever nothing else draws, that a wrong one only
+costs time (the same observations as without any read-ahead), and that ``auto`` starts its
+worker process only after a few episodes.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import gymnasium.utils.env_checker
+import numpy as np
+from test_env import dataset, replay  # noqa: F401  (6 scenes of 7 windows)
+
+import ost_env  # noqa: F401
+from ost_env import observe, sources
+
+
+def rollout(env: gym.Env, steps: int, seed: int) -> tuple[list, int]:
+    """Random actions for ``steps`` steps (resets included); (everything returned, episodes)."""
+    env.action_space.seed(seed)
+    out, episodes = [env.reset(seed=seed)], 1
+    for _ in range(steps):
+        step = env.step(env.action_space.sample())
+        out.append(step)
+        if step[2] or step[3]:
+            out.append(env.reset())
+            episodes += 1
+    return out, episodes
+
+
+def test_the_next_episodes_draws_are_foreseen_and_right(dataset, monkeypatch):  # noqa: F811
+    """With TimeLimit cutting every episode at 3 steps, from the third episode on each one's
+    encoder arrives with its draws read ahead for exactly the state np_random is in (only a
+    new pass over the scenes, whose order is drawn at its reset, is not foreseen), and the
+    episodes are the ones the env gives without read-ahead."""
+    hits, misses = [], []
+    call = observe.Encoder.__call__
+
+    def counting(self, j, rng):
+        if self._foreseen is not None:
+            (hits if rng.bit_generator.state == self._foreseen else misses).append(j)
+        return call(self, j, rng)
+
+    monkeypatch.setattr(observe.Encoder, "__call__", counting)
+    env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="thread"), max_episode_steps=3)
+    ahead, episodes = rollout(env, 120, seed=3)
+    passes = -(-episodes // len(env.unwrapped._source.scene_ids))
+    env.close()
+    assert episodes >= 30
+    assert len(hits) >= episodes - passes - 2, (len(hits), len(misses), episodes, passes)
+    assert hits == [0] * len(hits)  # used at the episode's first window
+    monkeypatch.setattr(observe.Encoder, "__call__", call)
+    plain = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="off"), max_episode_steps=3)
+    alone, _ = rollout(plain, 120, seed=3)
+    plain.close()
+    assert gym.utils.env_checker.data_equivalence(ahead, alone, exact=True)
+
+
+def test_a_wrong_foresight_costs_time_not_observations(dataset):  # noqa: F811
+    """Someone drawing from np_random at each reset makes every foresight wrong: the
+    episodes are still exactly those of an env without read-ahead given the same draws."""
+
+    def run(mode: str) -> list:
+        env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead=mode))
+        env.action_space.seed(1)
+        out = [env.reset(seed=1)]
+        for _ in range(40):
+            step = env.step(env.action_space.sample())
+            out.append(step)
+            if step[2] or step[3]:
+                env.unwrapped.np_random.normal()  # not foreseen
+                out.append(env.reset())
+        env.close()
+        return out
+
+    assert gym.utils.env_checker.data_equivalence(run("thread"), run("off"), exact=True)
+
+
+def test_auto_starts_its_worker_only_after_a_few_episodes(dataset):  # noqa: F811
+    """read_ahead="auto" (the default) starts no process for a short-lived env; after
+    AUTO_EPISODES episodes it starts the worker, whose episodes are the same, and close()
+    ends it."""
+    env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="auto"), max_episode_steps=3)
+    assert env.unwrapped.config.read_ahead == "auto" == ost_env.EnvConfig().read_ahead
+    source = env.unwrapped._source
+    _, episodes = rollout(env, 3 * (sources.AUTO_EPISODES - 1), seed=2)
+    assert episodes <= sources.AUTO_EPISODES and source._process is None
+    out, _ = rollout(env, 200, seed=2)
+    process = source._process
+    assert process is not None
+    proc = process._proc
+    env.close()
+    assert proc is None or proc.poll() is not None
+    plain = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="off"), max_episode_steps=3)
+    want, _ = rollout(plain, 200, seed=2)
+    plain.close()
+    assert gym.utils.env_checker.data_equivalence(out, want, exact=True)
+
+
+def test_copy_rng_continues_exactly_as_the_original():
+    """observe.copy_rng (used to read draws ahead) is an independent generator in the same
+    state, and rng_from_state rebuilds one from a state: both draw what the original draws."""
+    rng = np.random.default_rng(7)
+    rng.normal(size=5)
+    state = rng.bit_generator.state
+    twin, rebuilt = observe.copy_rng(rng), observe.rng_from_state(state)
+    want = rng.normal(size=(3, 40, 3))
+    assert np.array_equal(twin.normal(size=(3, 40, 3)), want)
+    assert np.array_equal(rebuilt.normal(size=(3, 40, 3)), want)
+    assert twin.bit_generator.state == rng.bit_generator.state != state
