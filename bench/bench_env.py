@@ -7,9 +7,10 @@ envs alternate and each env counts its best round, because this machine's noise 
 adds time. Replay runs twice: as made (each shard's SHA-256 checked at its first read, about
 0.4 s per 110 MB shard of ``make demo``, which a short bench meets for most shards) and with
 ``verify_checksums=False``, the steady state of a long run whose shards are all checked; and
-that steady state once more with the next scene prepared in a worker process
-(``read_ahead="process"``) instead of a thread. Prints steps/s, frames/s (frames of 10 Hz
-clip the window moved per second: ``stride`` per step) and each against highway-fast-v0, then the live env's reset times:
+that steady state once more with the next scene prepared in a thread of the env's process
+(``read_ahead="thread"``) instead of the default ``auto`` (a worker process after 4
+episodes). Prints steps/s, frames/s (frames of 10 Hz clip the window moved per second:
+``stride`` per step) and each against highway-fast-v0, then the live env's reset times:
 the first reset (simulation start + warm-up; the map already cached), seeded resets (a
 restart each) and plain resets (the next clip of the running simulation). ``--highway`` adds
 ``OST-Highway-v0`` live (highway-env's traffic on map highway) to the rounds and its reset
@@ -85,8 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         "OST replay (steady)": gym.make(
             "OST-Urban-v0", config={**replay, "verify_checksums": False}
         ),
-        "OST replay (process)": gym.make(
-            "OST-Urban-v0", config={**replay, "verify_checksums": False, "read_ahead": "process"}
+        "OST replay (thread)": gym.make(
+            "OST-Urban-v0", config={**replay, "verify_checksums": False, "read_ahead": "thread"}
         ),
         "OST live": gym.make("OST-Urban-v0"),
     }
