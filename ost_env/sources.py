@@ -163,6 +163,7 @@ class ReplaySource:
         self._checking: set[int] = set()  # shards whose checksums are checked ahead
         self._process: AheadProcess | None = None
         self._served = 0  # episodes prepared (read_ahead="auto" starts the worker after a few)
+        self._auto: bool | None = None  # read_ahead="auto": a worker process (once decided)
 
     def scene_windows(self, scene_id: int) -> SceneWindows:
         with self._lock:
@@ -180,9 +181,13 @@ class ReplaySource:
 
     def _use_process(self) -> AheadProcess | None:
         """The worker process, started when ``read_ahead`` asks for it (``process``; ``auto``:
-        after :data:`AUTO_EPISODES` episodes) and used once it is up (None: the thread)."""
+        after :data:`AUTO_EPISODES` episodes, if a core is free then, :func:`core_free`) and
+        used once it is up (None: the thread)."""
         mode = self.cfg.read_ahead
-        wanted = mode == "process" or (mode == "auto" and self._served > AUTO_EPISODES)
+        wanted = mode == "process"
+        if mode == "auto" and self._served > AUTO_EPISODES and self._auto is None:
+            self._auto = core_free()  # decided once, for this source's life
+        wanted |= bool(self._auto)
         if self._process is None and self.worker and wanted and can_start():
             self._process = AheadProcess(self.cfg)
         process = self._process
@@ -300,6 +305,19 @@ class ReplaySource:
         process, self._process = self._process, None
         if process is not None:
             process.close()
+
+
+def core_free() -> bool:
+    """Whether a core is free for the read-ahead's worker process: the load average of the
+    last minute (this process's own work included) is below the usable cores less a half,
+    and there are two cores or more."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = cores or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # no load average here: the cores alone decide
+        load = 0.0
+    return cores >= 2 and load < cores - 0.5
 
 
 def _after_fork() -> None:

@@ -80,10 +80,11 @@ def test_a_wrong_foresight_costs_time_not_observations(dataset):  # noqa: F811
     assert gym.utils.env_checker.data_equivalence(run("thread"), run("off"), exact=True)
 
 
-def test_auto_starts_its_worker_only_after_a_few_episodes(dataset):  # noqa: F811
+def test_auto_starts_its_worker_only_after_a_few_episodes(dataset, monkeypatch):  # noqa: F811
     """read_ahead="auto" (the default) starts no process for a short-lived env; after
-    AUTO_EPISODES episodes it starts the worker, whose episodes are the same, and close()
-    ends it."""
+    AUTO_EPISODES episodes, with a core free, it starts the worker, whose episodes are the
+    same, and close() ends it."""
+    monkeypatch.setattr(sources, "core_free", lambda: True)
     env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="auto"), max_episode_steps=3)
     assert env.unwrapped.config.read_ahead == "auto" == ost_env.EnvConfig().read_ahead
     source = env.unwrapped._source
@@ -112,3 +113,19 @@ def test_copy_rng_continues_exactly_as_the_original():
     assert np.array_equal(twin.normal(size=(3, 40, 3)), want)
     assert np.array_equal(rebuilt.normal(size=(3, 40, 3)), want)
     assert twin.bit_generator.state == rng.bit_generator.state != state
+
+
+def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # noqa: F811
+    """With the cores busy (load average at the core count) "auto" never starts a worker
+    process; with an idle machine core_free says yes."""
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    monkeypatch.setattr(os, "getloadavg", lambda: (float(cores), 0.0, 0.0))
+    assert not sources.core_free()
+    env = gym.make("OST-Urban-v0", config=replay(dataset), max_episode_steps=3)
+    rollout(env, 90, seed=4)
+    assert env.unwrapped._source._process is None and env.unwrapped._source._auto is False
+    env.close()
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert sources.core_free() == (cores >= 2)
