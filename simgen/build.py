@@ -104,10 +104,7 @@ def build_scene(
     flat = np.flatnonzero(present)
     t, i = np.divmod(flat, N)
     c2, b, d = cam.project_box_rows(
-        P.take(t, axis=0),
-        grid.gather(pos, flat),
-        heading.reshape(-1).take(flat),
-        size.take(i, axis=0),
+        P, grid.gather(pos, flat), heading.reshape(-1).take(flat), size.take(i, axis=0), t
     )
     x1, y1, x2, y2 = b.T
     with np.errstate(invalid="ignore"):

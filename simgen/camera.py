@@ -181,12 +181,17 @@ _CORNER_SIGNS = np.array(
 
 
 def project_box_rows(
-    P: np.ndarray, pos: np.ndarray, heading: np.ndarray, size: np.ndarray
+    P: np.ndarray,
+    pos: np.ndarray,
+    heading: np.ndarray,
+    size: np.ndarray,
+    frames: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Project one agent state per row, each with its own matrix.
 
     Args:
-        P: (M, 3, 4); pos: (M, 3); heading: (M,); size: (M, 3).
+        P: (M, 3, 4), or (T, 3, 4) with ``frames`` (M,) the frame of each row (no (M, 3, 4)
+            copy of the matrices is made); pos: (M, 3); heading: (M,); size: (M, 3).
 
     Returns:
         ``center2d`` (M, 2) (NaN where the depth is not positive), ``box2d`` (M, 4) as
@@ -199,6 +204,8 @@ def project_box_rows(
     # row but leading axes element-wise, and contiguous rows are the fastest to combine.
     M = len(pos)
     Q = np.ascontiguousarray(P.transpose(2, 1, 0))  # (4, 3, M): column, image coordinate, row
+    if frames is not None:  # the frames' matrices, (4, 3, T), then each row's
+        Q = Q.take(frames, axis=2)
     x, y, z = pos.T
     c, s = np.cos(heading), np.sin(heading)
     axes = np.empty((4, 3, M))
