@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from simgen.backends import sumo_ego
 from simgen.backends.base import AgentInfo, FrameBatch
 from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view, hand_over
-from simgen.backends.sumo_ego import once_a_step
 from simgen.backends.sumo_focus import FIRST_ID, Focus, Street
 from simgen.backends.sumo_getters import fast_getters
 from simgen.backends.sumo_map import sumo_home
@@ -227,6 +227,8 @@ class SumoBackend:
             spots = [spots]
         numbers = itertools.count(FIRST_ID + 1)
         total = args.pop("pedestrians")
+        lists, now = {"person": self._getters[1], "vehicle": self._getters[0]}, self._getters[6]
+        alive = {k: sumo_ego.once_a_step(lambda f=f: set(f()), now) for k, f in lists.items()}
         for k, spot in enumerate(spots):
             args["pedestrians"] = total // len(spots) + int(k < total % len(spots))
             focus = Focus(
@@ -240,6 +242,7 @@ class SumoBackend:
                 walker=bool(self.robots),
                 numbers=numbers,
                 hand_over=None if len(spots) == 1 else self._hand_over(k, spots),
+                alive=alive,
                 **args,
             )
             self.foci.append(focus)
@@ -251,7 +254,7 @@ class SumoBackend:
         nearest other camera within ``camera.radius`` of it, if any."""
         if self.with_ego:
             alive, getter = self._getters[1:5:3] if self.robots else self._getters[0:3:2]
-            points = once_a_step(camera_points(self.ids, alive, getter), self._getters[6])
+            points = sumo_ego.once_a_step(camera_points(self.ids, alive, getter), self._getters[6])
         else:
             xy = np.array([self._street.junction_xy[j] for j in spots])
             points = lambda: xy  # noqa: E731

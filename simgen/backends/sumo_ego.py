@@ -41,16 +41,18 @@ def camera_points(
     return points
 
 
-def once_a_step(points: Callable[[], np.ndarray], now: Callable[[], float]) -> Callable[[], np.ndarray]:
-    """``points`` read at most once a simulation step (``now()``: the simulation time, s):
-    the cameras do not move between two steps, and the foci, which hand agents over in
-    the same step, never add or remove a camera."""
-    cache: list = [None, None]  # the time of the reading, the points (n, 2) m
+def once_a_step(read: Callable[[], Any], now: Callable[[], float]) -> Callable[..., Any]:
+    """``read()`` at most once a simulation step (``now()``: the simulation time, s), or
+    again when called with ``fresh=True``. For what the foci of one step share: the
+    cameras' points (no focus moves, adds or removes a camera) and the ID sets of the
+    persons and vehicles (a focus adds and removes only its own agents, and hands over
+    only live ones, so another focus's work never changes whether one of its agents lives)."""
+    cache: list = [None, None]  # the time of the reading, its value
 
-    def cached() -> np.ndarray:
+    def cached(fresh: bool = False) -> Any:
         t = now()
-        if cache[1] is None or cache[0] != t:
-            cache[0], cache[1] = t, points()
+        if fresh or cache[1] is None or cache[0] != t:
+            cache[0], cache[1] = t, read()
         return cache[1]
 
     return cached

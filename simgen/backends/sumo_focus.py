@@ -127,6 +127,8 @@ class Focus:
             (2,) m where it is) to the focus of another camera within ``reach`` of it, and
             says whether one took it: it stays in the simulation instead of vanishing in
             that camera's view. None for one camera.
+        alive: ``{"person": f, "vehicle": f}``, ``f(fresh)`` the domain's ID set, read
+            once a step for all foci (:func:`~simgen.backends.sumo_ego.once_a_step`).
     """
 
     def __init__(
@@ -149,6 +151,7 @@ class Focus:
         walker: bool = False,
         numbers: Iterator[int] | None = None,
         hand_over: Callable[[str, Any, np.ndarray], bool] | None = None,
+        alive: dict[str, Callable[..., set[str]]] | None = None,
     ):
         self.ls, self.rng, self.street = ls, rng, street
         self.destinations, self.car_destinations = destinations, car_destinations
@@ -164,15 +167,17 @@ class Focus:
         self._escort_until: dict[str, float] = {}  # simulation time an escort leaves at
         self._numbers = itertools.count(FIRST_ID + 1) if numbers is None else numbers
         self.hand_over = hand_over
-        # The ID-list and position getters of the two domains without libsumo's Python call
-        # layer (as the recording loop reads them), by the domain module's id.
+        # By domain: its ID set (``alive``'s, else read at each call) and its position
+        # getter, without libsumo's Python call layer where the build has it.
         raw = getattr(ls, "_libsumo", None)
-        self._getters: dict[int, tuple[Callable, Callable]] = {}
+        self._domains: dict[int, tuple[Callable[..., set[str]], Callable]] = {}
         for name in ("person", "vehicle"):
-            domain = getattr(ls, name, None)
-            fns = [getattr(raw, f"{name}_{f}", None) for f in ("getIDList", "getPosition")]
-            if domain is not None and None not in fns:
-                self._getters[id(domain)] = (fns[0], fns[1])
+            domain = getattr(ls, name)
+            ids = getattr(raw, f"{name}_getIDList", None) or domain.getIDList
+            live = (alive or {}).get(name) or (lambda fresh=False, ids=ids: set(ids()))
+            position = getattr(raw, f"{name}_getPosition", None) or domain.getPosition
+            self._domains[id(domain)] = (live, position)
+        self._stepped_at: float | None = None  # the simulation time of the last step()
 
     # -- where the camera is -----------------------------------------------------------
     def _anchor(self) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -214,6 +219,8 @@ class Focus:
     # -- the control step ----------------------------------------------------------------
     def step(self) -> None:
         """Retire own agents that left or fell far behind, then insert up to the targets."""
+        now = self.ls.simulation.getTime()
+        fresh, self._stepped_at = now == self._stepped_at, now  # a second call this step
         anchor = self._anchor()
         if anchor is None:
             return
@@ -222,10 +229,9 @@ class Focus:
         for c in [c for c in self.cars if c in pending]:  # no room where it was to start
             self.ls.vehicle.remove(c)
         self.cars = [c for c in self.cars if c not in pending]
-        self.persons, n_persons = self._keep(self.persons, self.ls.person, point, heading)
-        self.cars, _ = self._keep(self.cars, self.ls.vehicle, point, heading)
+        self.persons, n_persons = self._keep(self.persons, self.ls.person, point, heading, fresh)
+        self.cars = self._keep(self.cars, self.ls.vehicle, point, heading, fresh)[0]
         self._escorting &= set(self.cars)
-        now = self.ls.simulation.getTime()
         for c in sorted(self._escorting):  # after a while an escort goes its own way
             if now >= self._escort_until[c]:
                 self._escorting.discard(c)
@@ -236,7 +242,7 @@ class Focus:
             for _ in range(self.n_escorts - len(self._escorting)):
                 self._add_escort()
 
-    def _keep(self, ids: list[str], domain, point, heading) -> tuple[list[str], int]:
+    def _keep(self, ids: list[str], domain, point, heading, fresh=False) -> tuple[list, int]:
         """Own agents still alive, and how many of them count towards the target.
 
         An agent counts while it is within ``reach`` of the focus point and (for the ego)
@@ -244,8 +250,8 @@ class Focus:
         ego's route); one far behind or far away is removed from the simulation (see
         :data:`BEHIND`), since no camera of this run sees it again.
         """
-        id_list, position = self._getters.get(id(domain), (domain.getIDList, domain.getPosition))
-        alive = set(id_list())
+        live, position = self._domains[id(domain)]
+        alive = live(fresh)
         mine = [a for a in ids if a in alive]
         if not mine:
             return [], 0

@@ -15,7 +15,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-
 # numpy dtypes of the Arrow types a shard's columns use
 _NUMPY_OF = {
     pa.float64(): np.dtype(np.float64),

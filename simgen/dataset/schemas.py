@@ -239,9 +239,7 @@ def _chunk(values: Any, kind: pa.DataType) -> pa.Array:
         return Strings.concat([values])
     if pa.types.is_fixed_size_list(kind):  # (rows, k) numbers, or a list of k-lists
         flat = np.asarray(values).reshape(-1)
-        return pa.FixedSizeListArray.from_arrays(
-            arrow_array(flat, kind.value_type), kind.list_size
-        )
+        return pa.FixedSizeListArray.from_arrays(arrow_array(flat, kind.value_type), kind.list_size)
     return arrow_array(values, kind)  # numbers, or the scenes table's list of values
 
 
