@@ -7,9 +7,10 @@ agent's first step. Done in a background thread, most of that work still holds t
 process does it beside them. The worker (``python -m ost_env.replay_worker FD``) opens
 its own :class:`ost_env.sources.ReplaySource` of the same config (the dataset, its window
 index) and answers one request at a time over a socket pair
-(:class:`multiprocessing.connection.Connection`, pickles): ``("scene", scene_id, state)``
--> the scene's encoder, its draws foreseen from bit-generator ``state``, computed by the
-same code as in the env's own process, so the observations are byte-identical; ``("check", scene_id, None)`` checks that scene's shard's
+(:class:`multiprocessing.connection.Connection`, pickles): ``("scene", scene_id, state,
+shown)`` -> the encoder of the scene's first ``shown`` windows, its draws foreseen from
+bit-generator ``state``, computed by the same code as in the env's own process, so the
+observations are byte-identical; ``("check", scene_id, None, None)`` checks that scene's shard's
 checksums in a thread of the worker, ahead of its turn. It draws nothing from the env's
 ``np_random``.
 
@@ -73,12 +74,12 @@ def serve(conn: Connection, open_source: Callable[[EnvConfig], Any]) -> None:
                 return
             if msg is None:
                 return
-            kind, scene_id, state = msg
+            kind, scene_id, state, shown = msg
             if kind == "check":
                 checks.submit(source.dataset.check_files, scene_id)  # a failure: read again
                 continue
             try:  # the encoder alone: it keeps none of the slots' big arrays
-                reply: tuple = ("ok", scene_id, source.arrays(scene_id, state)[1])
+                reply: tuple = ("ok", scene_id, source.arrays(scene_id, state, shown)[1])
             except Exception:  # the env's process computes it itself and raises there
                 reply = ("failed", scene_id, None)
             try:
@@ -145,15 +146,16 @@ class AheadProcess:
         self._conn, self._proc = conn, proc
         self.ready = True
 
-    def ask(self, scene_id: int, state: dict | None = None) -> bool:
-        """Request scene ``scene_id``, its draws foreseen from bit-generator state ``state``
-        (and drop an answer not taken); False if not possible."""
+    def ask(self, scene_id: int, state: dict | None = None, shown: int | None = None) -> bool:
+        """Request scene ``scene_id`` (its first ``shown`` windows if given), its draws
+        foreseen from bit-generator state ``state`` (and drop an answer not taken); False if
+        not possible."""
         if not self.ready or self.failed:
             return False
         try:
             if self.asked is not None:
                 self._conn.recv()  # the previous answer, not wanted any more
-            self._conn.send(("scene", int(scene_id), state))
+            self._conn.send(("scene", int(scene_id), state, shown))
         except (OSError, EOFError, ValueError):
             self.failed, self.asked = True, None
             return False
@@ -164,7 +166,7 @@ class AheadProcess:
         """Have the worker check scene ``scene_id``'s shard's checksums ahead."""
         if self.ready and not self.failed:
             try:
-                self._conn.send(("check", int(scene_id), None))
+                self._conn.send(("check", int(scene_id), None, None))
             except (OSError, ValueError):
                 self.failed = True
 

@@ -242,6 +242,8 @@ class Encoder:
         rows. Every value is computed element by element (numpy's cos and sin included), so
         a window's values do not depend on which others are computed with it."""
         cfg, A, To = self.cfg, self.A, self.cfg.t_obs
+        if len(js) and js[-1] - js[0] == len(js) - 1 and np.all(np.diff(js) == 1):
+            js = slice(int(js[0]), int(js[-1]) + 1)  # consecutive windows: views, no copies
         ground, moving, scale = self.ground[js], self.moving[js], cfg.gps_scale
         steps = noise * cfg.odometry_noise * np.sqrt(1.0 / self.fps)
         steps[..., 2] *= 0.1

@@ -100,9 +100,10 @@ class LazyEpisode(Sequence):
         return self._slots
 
 
-def scene_slots(sw: SceneWindows, length: int) -> Slots:
-    """All windows of ``sw`` stacked (:class:`ost_env.observe.Slots`), ``length`` frames each."""
-    t0, cols, used, fl, bl = sw.gather(range(len(sw)))
+def scene_slots(sw: SceneWindows, length: int, count: int | None = None) -> Slots:
+    """The windows of ``sw`` (all, or the first ``count``) stacked
+    (:class:`ost_env.observe.Slots`), ``length`` frames each."""
+    t0, cols, used, fl, bl = sw.gather(range(len(sw) if count is None else min(count, len(sw))))
     fr, meta = sw.frames, sw.frames.meta
     f = np.searchsorted(fr.frame, t0)[:, None] + np.arange(length)
     return Slots(
@@ -169,15 +170,19 @@ class ReplaySource:
         with self._lock:
             return self.index.scene_windows(scene_id)
 
-    def arrays(self, scene_id: int, state: dict | None = None) -> tuple[Slots, Encoder]:
-        """Scene ``scene_id``'s stacked slots and their encoder, computed here; with
-        ``state``, the encoder's draws foreseen from that bit-generator state
+    def arrays(
+        self, scene_id: int, state: dict | None = None, shown: int | None = None
+    ) -> tuple[Slots | None, Encoder]:
+        """Scene ``scene_id``'s stacked slots and their encoder, computed here: for its
+        first ``shown`` windows only if given (the slots are then None: not all of them);
+        with ``state``, the encoder's draws foreseen from that bit-generator state
         (:meth:`ost_env.observe.Encoder.foresee`)."""
-        slots = scene_slots(self.scene_windows(scene_id), self.cfg.length)
+        sw = self.scene_windows(scene_id)
+        slots = scene_slots(sw, self.cfg.length, shown)
         encoder = Encoder(slots, self.cfg)
         if state is not None:
             encoder.foresee(state)
-        return slots, encoder
+        return (slots if len(encoder) == len(sw) else None), encoder
 
     def _use_process(self) -> AheadProcess | None:
         """The worker process, started when ``read_ahead`` asks for it (``process``; ``auto``:
@@ -209,10 +214,10 @@ class ReplaySource:
     def prepared(
         self, scene_id: int, rng: np.random.Generator | None = None, shown: int | None = None
     ) -> tuple[Slots | None, Encoder]:
-        """Scene ``scene_id``'s stacked slots (None if made in the worker process) and its
-        encoder (read ahead if it was the next in the queue), and the read-ahead of the
-        scene after it started, its draws foreseen from ``rng`` (see
-        :meth:`LazyEpisode.encoder`)."""
+        """Scene ``scene_id``'s stacked slots (None if made in the worker process or for its
+        first ``shown`` windows only) and its encoder (of those windows; read ahead if it was
+        the next in the queue), and the read-ahead of the scene after it started, its draws
+        foreseen from ``rng`` (see :meth:`LazyEpisode.encoder`)."""
         ahead, self._ahead = self._ahead, None
         self._served += 1
         got = self._process.take(scene_id) if self._process is not None else None
@@ -222,15 +227,15 @@ class ReplaySource:
         elif ahead is not None:
             ahead[1].cancel()
         if out is None:
-            out = self.arrays(scene_id)
+            out = self.arrays(scene_id, None, shown)
         if len(self.queue) and self.cfg.read_ahead != "off":
             nxt = int(self.scene_ids[int(self.queue[0])])
             state = self._next_state(rng, out[1], shown)
             process = self._use_process()
-            if process is None or not process.ask(nxt, state):
+            if process is None or not process.ask(nxt, state, shown):
                 if self._pool is None:  # one thread reads scenes, the other checks shards
                     self._pool = ThreadPoolExecutor(2, thread_name_prefix="ost-replay-ahead")
-                self._ahead = (nxt, self._pool.submit(self.arrays, nxt, state))
+                self._ahead = (nxt, self._pool.submit(self.arrays, nxt, state, shown))
             if self.cfg.verify_checksums:  # the next shard's checksums, long before its turn
                 later = self._shard[self.queue]
                 new = np.flatnonzero(later != later[0])

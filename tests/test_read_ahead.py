@@ -129,3 +129,33 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
     env.close()
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     assert sources.core_free() == (cores >= 2)
+
+
+def test_an_episode_longer_than_the_foreseen_one_gets_all_its_windows(dataset):  # noqa: F811
+    """After episodes cut at 3 steps the read-ahead prepares 4 windows of each scene; an
+    episode then stepped past them (the env itself, without TimeLimit) still shows every
+    window of its scene, each equal to that window encoded alone from np_random's state
+    before the step (the independent reference), up to its termination."""
+    import copy
+
+    from ost_env.observe import encode
+
+    env = gym.make("OST-Urban-v0", config=replay(dataset, read_ahead="thread"), max_episode_steps=3)
+    rollout(env, 30, seed=6)
+    bare = env.unwrapped
+    assert bare._shown == 4
+    obs, _ = env.reset()
+    assert len(bare._encoder) == min(4, len(bare._episode))
+    shown = 1
+    for _ in range(len(bare._episode)):
+        before = copy.deepcopy(bare.np_random)
+        obs, _, term, trunc, info = bare.step(bare.action_space.sample())
+        if term:
+            break
+        shown += 1
+        want, want_truth = encode(bare.window, bare.config, before)
+        assert gym.utils.env_checker.data_equivalence(obs, want, exact=True), shown
+        truth = {key: info[key] for key in want_truth}
+        assert gym.utils.env_checker.data_equivalence(truth, want_truth, exact=True), shown
+    assert term and shown == len(bare._episode) > 4
+    env.close()

@@ -206,6 +206,8 @@ class UrbanEnv(gym.Env):
                 slots = getattr(self._episode, "slots", None)
                 slots = slots() if slots else stack_windows(list(self._episode))
                 self._encoder = Encoder(slots, self.config)
+        elif j >= len(self._encoder):  # prepared for fewer windows than this episode shows
+            self._encoder = Encoder(self._episode.slots(), self.config)
         self._obs, self._truth = self._encoder(j, self.np_random)
 
     @property
