@@ -97,16 +97,22 @@ class GpsNoise:
     def low_rate(self) -> LowRate | None:
         return next((m for m in self.models if isinstance(m, LowRate)), None)
 
-    def draw(self, ctx: NoiseContext, rng: np.random.Generator) -> DeviceDraw:
+    def draw(
+        self, ctx: NoiseContext, rng: np.random.Generator | np.random.SeedSequence
+    ) -> DeviceDraw:
         """Draw the device's reports for the tracks in ``ctx``; model ``i`` uses child ``i``
-        of ``rng``'s seed sequence."""
+        of ``rng``'s seed sequence (``rng`` may be that sequence itself: the generators
+        are the ones ``rng.spawn`` gives, made only for the models that draw)."""
         T, N = ctx.shape
         error = np.zeros((T, N, 2))
         valid = ctx.present.copy()
-        for model, gen in zip(self.models, rng.spawn(len(self.models)), strict=True):
+        seq = rng if isinstance(rng, np.random.SeedSequence) else rng.bit_generator.seed_seq
+        for model, child in zip(self.models, seq.spawn(len(self.models)), strict=True):
             if model.kind == "additive":
+                gen = np.random.Generator(np.random.PCG64(child))
                 error += model.error(ctx, gen)  # type: ignore[attr-defined]
             elif model.kind == "validity":
+                gen = np.random.Generator(np.random.PCG64(child))
                 valid &= model.valid(T, N, ctx.dt, gen)  # type: ignore[attr-defined]
         fix = ctx.pos_xy + error
         lr = self.low_rate

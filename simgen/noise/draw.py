@@ -82,7 +82,7 @@ def draw_noise(
     low = config.has_low_rate
     for name in sorted(set(np.asarray(agent_type).tolist())):
         idx = _columns(np.flatnonzero(agent_type == name))
-        rng = np.random.default_rng([seed, type_stream(name)])
+        rng = np.random.SeedSequence([seed, type_stream(name)])  # default_rng's, spawned from
         ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
         d = config.device_for(name).draw(ctx, rng)
         gps[:, idx], valid[:, idx], error[:, idx] = d.gps, d.valid, d.error
@@ -105,13 +105,14 @@ def draw_noise(
         dev = device(config.lidar)
         for name in sorted(set(np.asarray(agent_type).tolist())):
             idx = _columns(np.flatnonzero(agent_type == name))
-            rng = np.random.default_rng([seed, LIDAR_STREAM, type_stream(name)])
+            rng = np.random.SeedSequence([seed, LIDAR_STREAM, type_stream(name)])
             ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
             d = dev.draw(ctx, rng)
             extras["lidar_x"][:, idx], extras["lidar_y"][:, idx] = d.gps[..., 0], d.gps[..., 1]
             extras["lidar_valid"][:, idx] = d.valid & present[:, idx]
-    gps[~present] = np.nan
+    absent = ~present
+    np.copyto(gps, np.nan, where=absent[..., None])  # what gps[absent] = nan does, faster
     for name, k in cols:
         if k != "bool":
-            extras[name][~present] = np.nan
+            np.putmask(extras[name], absent, np.nan)
     return NoiseDraw(gps, valid & present, error, extras)
