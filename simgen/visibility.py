@@ -79,33 +79,51 @@ class BuildingIndex:
 
 
 def nearer_pairs(
-    flat: np.ndarray, sv: np.ndarray, box2d: np.ndarray, depth: np.ndarray, occluders: np.ndarray
+    flat: np.ndarray,
+    sv: np.ndarray,
+    box2d: np.ndarray,
+    depth: np.ndarray,
+    occluders: np.ndarray,
+    su: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The (candidate, occluder) pairs that may hide a sample: same frame, another agent,
-    nearer, and a box whose rows reach the candidate's sample rows ``sv`` (3, M).
+    nearer, and a box whose rows reach the candidate's sample rows ``sv`` (3, M) (and,
+    given ``su`` (3, M), whose columns reach its sample columns: not across a seam).
 
     ``flat``: (M,) the candidates' indices into the (T, N) grids; returns candidate index
     (P,), the occluder boxes (4, P) and depths (P,). Every pair left out hides no sample,
     so the exact per-sample tests over these pairs decide what testing all pairs does.
     """
     T, N = depth.shape
-    ti, ai = np.divmod(flat, N)
+    ti = flat // N
     occ_flat = np.flatnonzero(occluders)  # sorted: frame by frame
-    occ_t, occ_a = np.divmod(occ_flat, N)
+    occ_t = occ_flat // N
     counts = np.bincount(occ_t, minlength=T)
     first = np.cumsum(counts) - counts  # each frame's first occluder
-    per = counts[ti]  # the candidate's frame's occluders
-    m = np.repeat(np.arange(len(flat)), per)
-    o = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per - first[ti], per)
     obox = box2d.reshape(-1, 4).take(occ_flat, axis=0).T  # (4, O)
     odepth = depth.reshape(-1).take(occ_flat)
+    # Each frame's occluders in a row of W slots (NaN past its last: never nearer), so a
+    # candidate meets its frame's occluders as one row taken, (M, W), not pair by pair.
+    W = int(counts.max(initial=0))
+    cell = occ_t * W + (np.arange(len(occ_flat)) - first[occ_t])
+    slots = np.full((5, T * W), np.nan)  # depth, top row, bottom row, left, right column
+    slots[0, cell], slots[1, cell], slots[2, cell] = odepth, obox[1], obox[3]
+    if su is not None:
+        slots[3, cell], slots[4, cell] = obox[0], obox[2]
+    slots = slots.reshape(5, T, W)
     d = depth.reshape(-1).take(flat)
     with np.errstate(invalid="ignore"):
-        keep = (odepth[o] < d[m]) & (occ_a[o] != ai[m])
-        m, o = m[keep], o[keep]
+        # Nearer, strictly: that leaves out the candidate itself (the one occluder of its
+        # frame with its agent, at its very depth), so no test of the agents is needed.
+        keep = slots[0].take(ti, axis=0) < d[:, None]
         # rows: some sample row (sv[0] <= sv[1] <= sv[2]) lies within the occluder's rows
-        keep = (obox[1, o] <= sv[2, m]) & (obox[3, o] >= sv[0, m])
-    m, o = m[keep], o[keep]
+        keep &= slots[1].take(ti, axis=0) <= sv[2][:, None]
+        keep &= slots[2].take(ti, axis=0) >= sv[0][:, None]
+        if su is not None:  # columns: the same
+            keep &= slots[3].take(ti, axis=0) <= su[2][:, None]
+            keep &= slots[4].take(ti, axis=0) >= su[0][:, None]
+    m, j = np.nonzero(keep)  # candidate by candidate, occluders in order: as pairs were
+    o = first[ti[m]] + j
     return m, obox[:, o], odepth[o]
 
 
@@ -168,9 +186,7 @@ def occlusion(
     hidden = np.zeros((3, 3, M), dtype=bool)  # sample row, sample column, candidate
 
     # Nearer agents' boxes: the pairs that may hide a sample, then each sample's test.
-    m, ob, _ = nearer_pairs(flat, sv, box2d, depth, occluders)
-    keep = (ob[0] <= su[2, m]) & (ob[2] >= su[0, m])  # columns: the same, exactly
-    m, ob = m[keep], ob[:, keep]
+    m, ob, _ = nearer_pairs(flat, sv, box2d, depth, occluders, su)
     s_u, s_v = su[:, m], sv[:, m]
     in_u = (s_u >= ob[0]) & (s_u <= ob[2])  # (3, P)
     in_v = (s_v >= ob[1]) & (s_v <= ob[3])
