@@ -16,7 +16,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from simgen import grid
 from simgen.dataset.files import arrow_array
 from simgen.errors import SimgenError
 from simgen.scene import Scene
@@ -157,12 +156,11 @@ def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
 
     flat = np.flatnonzero(sc.present)
     t, i = np.divmod(flat, sc.n_agents)
-    size = sc.size.take(i, axis=0)
-    pos, gps, latlon = (grid.gather(a, flat) for a in (sc.pos, sc.gps, sc.latlon))
-    c2, box = grid.gather(sc.center2d, flat), grid.gather(sc.box2d, flat)
 
-    def rows(a: np.ndarray) -> np.ndarray:
-        return a.reshape(-1).take(flat)
+    def rows(a: np.ndarray, *k: int) -> np.ndarray:
+        """Grid ``a`` (T, N) (or its trailing element ``k`` of (T, N, K)) at the present
+        rows, as one contiguous column (taken from the strided view: no (R, K) copy)."""
+        return (a[..., k[0]] if k else a).reshape(-1).take(flat)
 
     codes = i.astype(np.int32)
     tracks: dict[str, Any] = {
@@ -170,24 +168,24 @@ def scene_columns(sc: Scene) -> dict[str, dict[str, Any]]:
         "frame": t.astype(np.int32),
         "agent_id": Strings([str(v) for v in sc.agent_id], codes),
         "agent_type": Strings([str(v) for v in sc.agent_type], codes),
-        "length": size[:, 0],
-        "width": size[:, 1],
-        "height": size[:, 2],
-        "x": pos[:, 0],
-        "y": pos[:, 1],
-        "z": pos[:, 2],
+        "length": sc.size[:, 0].take(i),
+        "width": sc.size[:, 1].take(i),
+        "height": sc.size[:, 2].take(i),
+        "x": rows(sc.pos, 0),
+        "y": rows(sc.pos, 1),
+        "z": rows(sc.pos, 2),
         "heading": rows(sc.heading),
-        "gps_x": gps[:, 0],
-        "gps_y": gps[:, 1],
+        "gps_x": rows(sc.gps, 0),
+        "gps_y": rows(sc.gps, 1),
         "gps_valid": rows(sc.gps_valid),
-        "lat": latlon[:, 0],
-        "lon": latlon[:, 1],
-        "u": c2[:, 0],
-        "v": c2[:, 1],
-        "x1": box[:, 0],
-        "y1": box[:, 1],
-        "x2": box[:, 2],
-        "y2": box[:, 3],
+        "lat": rows(sc.latlon, 0),
+        "lon": rows(sc.latlon, 1),
+        "u": rows(sc.center2d, 0),
+        "v": rows(sc.center2d, 1),
+        "x1": rows(sc.box2d, 0),
+        "y1": rows(sc.box2d, 1),
+        "x2": rows(sc.box2d, 2),
+        "y2": rows(sc.box2d, 3),
         "depth": rows(sc.depth),
         "in_fov": rows(sc.in_fov),
         "occlusion": rows(sc.occlusion).astype(np.float32),
