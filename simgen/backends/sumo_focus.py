@@ -127,8 +127,7 @@ class Focus:
             (2,) m where it is) to the focus of another camera within ``reach`` of it, and
             says whether one took it: it stays in the simulation instead of vanishing in
             that camera's view. None for one camera.
-        alive: ``{"person": f, "vehicle": f}``, ``f(fresh)`` the domain's ID set, read
-            once a step for all foci (:func:`~simgen.backends.sumo_ego.once_a_step`).
+        alive: ``{"person": f, "vehicle": f}``, ``f(fresh)`` the ID set, read once a step.
     """
 
     def __init__(
@@ -167,8 +166,7 @@ class Focus:
         self._escort_until: dict[str, float] = {}  # simulation time an escort leaves at
         self._numbers = itertools.count(FIRST_ID + 1) if numbers is None else numbers
         self.hand_over = hand_over
-        # By domain: its ID set (``alive``'s, else read at each call) and its position
-        # getter, without libsumo's Python call layer where the build has it.
+        # by domain: its ID set (``alive``'s, or read at each call) and raw position getter
         raw = getattr(ls, "_libsumo", None)
         self._domains: dict[int, tuple[Callable[..., set[str]], Callable]] = {}
         for name in ("person", "vehicle"):
@@ -242,14 +240,16 @@ class Focus:
             for _ in range(self.n_escorts - len(self._escorting)):
                 self._add_escort()
 
-    def _keep(self, ids: list[str], domain, point, heading, fresh=False) -> tuple[list, int]:
-        """Own agents still alive, and how many of them count towards the target.
+    def _keep(
+        self, ids: list[str], domain, point, heading, fresh: bool = False
+    ) -> tuple[list[str], int]:
+        """Own agents still alive (``fresh``: by the ID set read anew), and how many of
+        them count towards the target.
 
         An agent counts while it is within ``reach`` of the focus point and (for the ego)
         not behind it. One that stops counting keeps going its own way (an escort leaves the
         ego's route); one far behind or far away is removed from the simulation (see
-        :data:`BEHIND`), since no camera of this run sees it again.
-        """
+        :data:`BEHIND`), since no camera of this run sees it again."""
         live, position = self._domains[id(domain)]
         alive = live(fresh)
         mine = [a for a in ids if a in alive]

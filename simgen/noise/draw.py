@@ -82,7 +82,7 @@ def draw_noise(
     low = config.has_low_rate
     for name in sorted(set(np.asarray(agent_type).tolist())):
         idx = _columns(np.flatnonzero(agent_type == name))
-        rng = np.random.SeedSequence([seed, type_stream(name)])  # default_rng's, spawned from
+        rng = np.random.SeedSequence([seed, type_stream(name)])  # default_rng([...])'s seeds
         ctx = NoiseContext(pos_xy[:, idx], present[:, idx], time, dt, buildings)
         d = config.device_for(name).draw(ctx, rng)
         gps[:, idx], valid[:, idx], error[:, idx] = d.gps, d.valid, d.error
