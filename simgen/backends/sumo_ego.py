@@ -95,16 +95,19 @@ def ego_view(whole: FrameBatch, code: int | None, back: float, drop: list[int]) 
     ego = whole.ego.copy()
     if code is None:
         return replace(whole, ego=ego)
-    mine = agent == code
-    if mine.any():
-        f, h = frame[mine], heading[mine]
-        ego[f, 0] = xy[mine, 0] - back * np.cos(h)
-        ego[f, 1] = xy[mine, 1] - back * np.sin(h)
+    mine = np.flatnonzero(agent == code)  # the ego's rows: at most one a frame
+    if len(mine):
+        f, h, at = frame.take(mine), heading.take(mine), xy.take(mine, axis=0)
+        ego[f, 0] = at[:, 0] - back * np.cos(h)
+        ego[f, 1] = at[:, 1] - back * np.sin(h)
         ego[f, 2] = 0.0
         ego[f, 3] = h
-    gone = np.isin(agent, drop) if drop else mine
-    if gone.any():
-        keep = ~gone
+    if drop:
+        keep = ~np.isin(agent, drop)
+    else:
+        keep = np.ones(len(agent), dtype=bool)
+        keep[mine] = False
+    if not keep.all():
         frame, agent, xy, heading = frame[keep], agent[keep], xy[keep], heading[keep]
     return replace(whole, frame=frame, agent=agent, xy=xy, heading=heading, ego=ego)
 
