@@ -73,6 +73,13 @@ def stack_frames(
     return ids, types, size, pos, head, present
 
 
+def _column_rows(a: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """Rows ``flat`` of grid ``a`` (T, N, k) as (len(flat), k) laid out column by column:
+    the values of :func:`grid.gather`, with each column contiguous (the projection
+    combines whole columns, which runs faster on contiguous ones)."""
+    return np.stack([a[..., j].reshape(-1).take(flat) for j in range(a.shape[-1])]).T
+
+
 def build_scene(
     scene_id: int,
     seed: int,
@@ -104,7 +111,7 @@ def build_scene(
     flat = np.flatnonzero(present)
     t, i = np.divmod(flat, N)
     c2, b, d = cam.project_box_rows(
-        P, grid.gather(pos, flat), heading.reshape(-1).take(flat), size.take(i, axis=0), t
+        P, _column_rows(pos, flat), heading.reshape(-1).take(flat), size.T.take(i, axis=1).T, t
     )
     x1, y1, x2, y2 = b.T
     with np.errstate(invalid="ignore"):
