@@ -56,13 +56,15 @@ class SceneGroups:
         if g is None:
             empty = self.schema.empty_table()
             return empty if columns is None else empty.select(columns)
+        # use_threads=False: a scene's row group is small; pyarrow's thread pool takes less
+        # wall time for it but ~10 % more CPU, which readers running beside other work pay
         names = self.schema.names if columns is None else list(columns)
         if "scene_id" not in names:
-            return self.file.read_row_group(g, columns=names)
+            return self.file.read_row_group(g, columns=names, use_threads=False)
         # the group holds this scene alone (its statistics say so): its scene_id column is
         # made, not decoded (a tenth of the time of a scene's track columns)
         k = names.index("scene_id")
-        table = self.file.read_row_group(g, columns=names[:k] + names[k + 1 :])
+        table = self.file.read_row_group(g, columns=names[:k] + names[k + 1 :], use_threads=False)
         field = self.schema.field("scene_id")
         sid = pa.array(np.full(table.num_rows, scene_id), type=field.type)
         return table.add_column(k, field, sid)
