@@ -312,17 +312,27 @@ class ReplaySource:
             process.close()
 
 
-def core_free() -> bool:
-    """Whether a core is free for the read-ahead's worker process: the load average of the
-    last minute (this process's own work included) is below the usable cores less a half,
-    and there are two cores or more."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    cores = cores or 1
+def cpu_demand() -> float:
+    """How many cores' worth of work wants to run: the larger of the load average of the last
+    minute and the tasks running right now (``/proc/loadavg``, Linux; this one included),
+    since the average lags a minute behind envs that just started (0 where neither is told)."""
     try:
         load = os.getloadavg()[0]
-    except (AttributeError, OSError):  # no load average here: the cores alone decide
+    except (AttributeError, OSError):
         load = 0.0
-    return cores >= 2 and load < cores - 0.5
+    try:
+        running = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        running = 0
+    return max(load, float(running))
+
+
+def core_free() -> bool:
+    """Whether a core is free for the read-ahead's worker process: :func:`cpu_demand` below
+    the usable cores less a half, and two cores or more."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = cores or 1
+    return cores >= 2 and cpu_demand() < cores - 0.5
 
 
 def _after_fork() -> None:

@@ -116,8 +116,9 @@ def test_copy_rng_continues_exactly_as_the_original():
 
 
 def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # noqa: F811
-    """With the cores busy (load average at the core count) "auto" never starts a worker
-    process; with an idle machine core_free says yes."""
+    """With the cores busy "auto" never starts a worker process: busy by the load average
+    of the last minute, or by the tasks running right now (the average lags behind envs
+    just started, e.g. the workers of a vector env); idle, core_free says yes."""
     import os
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -128,6 +129,21 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
     assert env.unwrapped._source._process is None and env.unwrapped._source._auto is False
     env.close()
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    real = sources.Path
+
+    class Proc:  # /proc/loadavg saying `cores` tasks run now
+        def __init__(self, path):
+            self.path = str(path)
+
+        def read_text(self):
+            if self.path == "/proc/loadavg":
+                return f"0.00 0.00 0.00 {cores}/300 1234\n"
+            return real(self.path).read_text()
+
+    monkeypatch.setattr(sources, "Path", Proc)
+    assert sources.cpu_demand() == cores and not sources.core_free()
+    monkeypatch.setattr(sources, "Path", real)
+    monkeypatch.setattr(sources, "cpu_demand", lambda: 1.0)  # this process alone
     assert sources.core_free() == (cores >= 2)
 
 
