@@ -34,22 +34,21 @@ from ost_env.spaces import shapes, type_codes
 from simgen.window_cut import Window
 
 
+def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
+    """A generator in bit-generator state ``state`` (``rng.bit_generator.state``) of one of
+    numpy's bit generators."""
+    bits = getattr(np.random, state["bit_generator"])(0)  # seeded: no OS entropy read
+    bits.state = state
+    return np.random.Generator(bits)
+
+
 def copy_rng(rng: np.random.Generator) -> np.random.Generator:
     """An independent generator in ``rng``'s state (what ``copy.deepcopy`` gives, without
     seeding a new bit generator from the OS first)."""
     try:
-        bits = type(rng.bit_generator)(0)
-        bits.state = rng.bit_generator.state
-    except (TypeError, ValueError):  # a bit generator that takes no integer seed
+        return rng_from_state(rng.bit_generator.state)
+    except (AttributeError, TypeError, ValueError):  # not one of numpy's bit generators
         return copy.deepcopy(rng)
-    return np.random.Generator(bits)
-
-
-def rng_from_state(state: dict[str, Any]) -> np.random.Generator:
-    """A generator in bit-generator state ``state`` (``rng.bit_generator.state``)."""
-    bits = getattr(np.random, state["bit_generator"])(0)
-    bits.state = state
-    return np.random.Generator(bits)
 
 
 def _rot(yaw: np.ndarray) -> np.ndarray:
@@ -163,7 +162,7 @@ class Encoder:
         self.ground = ego[..., [0, 1, 3]].astype(np.float64, copy=False)
         self.moving = (self.ground.max(axis=1) - self.ground.min(axis=1)).max(axis=-1) > 1e-9
         self.origin = ego[:, To - 1, :2]  # Window.norm.origin
-        # sensor-frame points: in-sight fixes, out-of-sight fixes, targets' exact xy, camera
+        # what the sensor frame maps: all slots' fixes, the targets' exact xy, the camera
         self.fixes = slots.gps[:, :To]  # (n, To, S, 2), NaN where not valid (masked then)
         self.exact = _zero_nan(slots.pos[:, :, A:, :2])  # (n, L, B, 2) the targets' truth
         self.camera_xy = _zero_nan(ego[:, :, :2])  # (n, L, 2)

@@ -327,11 +327,17 @@ def cpu_demand() -> float:
     return max(load, float(running))
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def core_free() -> bool:
     """Whether a core is free for the read-ahead's worker process: :func:`cpu_demand` below
     the usable cores less a half, and two cores or more."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    cores = cores or 1
+    cores = usable_cores()
     return cores >= 2 and cpu_demand() < cores - 0.5
 
 
