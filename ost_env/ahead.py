@@ -118,6 +118,7 @@ class AheadProcess:
         self._conn: Any = None
         self._proc: Any = None
         self._finalizer: Any = None
+        self._closed = False
         self._starter = threading.Thread(target=self._start, name="ost-replay-start", daemon=True)
         self._starter.start()
 
@@ -135,9 +136,9 @@ class AheadProcess:
             conn = Connection(mine.detach())
             self._finalizer = weakref.finalize(self, _stop, proc, conn)
             conn.send(self.cfg)
-            up = conn.recv() == "ready"
-        except (OSError, EOFError, ValueError, pickle.PickleError):
-            up = False
+            up = conn.recv() == "ready" and not self._closed
+        except (OSError, EOFError, ValueError, TypeError, pickle.PickleError):
+            up = False  # (TypeError: the socket closed under recv() by close())
         if not up:  # no worker: the thread read-ahead goes on
             self.failed = True
             if self._finalizer is not None:
@@ -193,7 +194,9 @@ class AheadProcess:
         self.ready, self.failed = False, True
 
     def close(self) -> None:
-        """End the worker (waiting up to :data:`STOP_WAIT` s, then killing it)."""
+        """End the worker (waiting up to :data:`STOP_WAIT` s, then killing it), also while it
+        is starting."""
+        self._closed = True
         if self._finalizer is None:  # not started yet: let the start finish first
             self._starter.join()
         if self._finalizer is not None:

@@ -121,7 +121,7 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
     just started, e.g. the workers of a vector env); idle, core_free says yes."""
     import os
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = sources.usable_cores()
     monkeypatch.setattr(os, "getloadavg", lambda: (float(cores), 0.0, 0.0))
     assert not sources.core_free()
     env = gym.make("OST-Urban-v0", config=replay(dataset), max_episode_steps=3)
@@ -175,3 +175,29 @@ def test_an_episode_longer_than_the_foreseen_one_gets_all_its_windows(dataset): 
         assert gym.utils.env_checker.data_equivalence(truth, want_truth, exact=True), shown
     assert term and shown == len(bare._episode) > 4
     env.close()
+
+
+def test_closing_while_the_worker_starts_is_quiet(dataset):  # noqa: F811
+    """An env closed while its worker process is still starting (a short-lived env whose
+    "auto" read-ahead just asked for one) ends the worker and raises nothing in the
+    starting thread."""
+    import threading
+    import time
+
+    from ost_env.ahead import AheadProcess
+    from ost_env.config import EnvConfig, merge
+
+    cfg = merge(EnvConfig(), replay(dataset))
+    errors = []
+    hook, threading.excepthook = threading.excepthook, errors.append
+    try:
+        for wait in np.arange(0.0, 1.0, 0.1):  # before, during and after its start (~0.3-1 s)
+            worker = AheadProcess(cfg)
+            time.sleep(wait)
+            worker.close()
+            worker._starter.join(5)
+            proc = worker._proc
+            assert not worker.ready and (proc is None or proc.poll() is not None)
+    finally:
+        threading.excepthook = hook
+    assert errors == []
