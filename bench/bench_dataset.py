@@ -1,10 +1,12 @@
 """Random access figures: scenes/s in order and shuffled, windows/s shuffled, index build.
 
     python bench/bench_dataset.py [DATASET] [--t-obs 100 --t-pred 100 --stride 10]
+    python bench/bench_dataset.py data/sim --index-workers 1 2 4
 
 Prints: ``Dataset[i]`` scenes/s in order and in shuffled order (each from a fresh
 ``Dataset``, so shard decoding is included, then again with the shards cached), the
-``WindowIndex`` build time (built into a temporary folder, the dataset is not written to),
+``WindowIndex`` build time with each of ``--index-workers`` processes (default 1 and 2;
+built into a temporary folder, the dataset is not written to; the tables are checked equal),
 windows/s in shuffled order (cold and cached), and the peak resident memory.
 """
 
@@ -56,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--windows", type=int, default=3000, help="windows read per timed pass (default 3000)"
     )
+    ap.add_argument(
+        "--index-workers", type=int, nargs="+", default=[1, 2], help="index builds' processes"
+    )
     args = ap.parse_args(argv)
     cache = int(args.cache_gib * (1 << 30))
     root = Path(args.dataset)
@@ -67,13 +72,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"Dataset[i] {name:8s}  cold {rate(n, cold)}   cached {rate(n, warm)}")
     cfg = WindowConfig(t_obs=args.t_obs, t_pred=args.t_pred, stride=args.stride)
     with tempfile.TemporaryDirectory() as tmp:
-        t = time.perf_counter()
-        index = WindowIndex(root, args.protocol, cfg, index_dir=tmp)
-        print(
-            f"WindowIndex build ({args.protocol}, t_obs {cfg.t_obs}, t_pred {cfg.t_pred}, "
-            f"stride {cfg.stride}): {time.perf_counter() - t:.2f} s, {len(index)} windows, "
-            f"{index.counts()}"
-        )
+        tables = []
+        for w in args.index_workers:
+            t = time.perf_counter()
+            index = WindowIndex(root, args.protocol, cfg, index_dir=tmp, rebuild=True, workers=w)
+            dt = time.perf_counter() - t
+            print(
+                f"WindowIndex build ({args.protocol}, t_obs {cfg.t_obs}, t_pred {cfg.t_pred}, "
+                f"stride {cfg.stride}), {w} worker(s): {dt:.2f} s ({dt / n * 1e3:.2f} ms a "
+                f"scene), {len(index)} windows, {index.counts()}"
+            )
+            tables.append(index.table)
+        assert all(t.equals(tables[0], check_metadata=True) for t in tables), "tables differ"
         t = time.perf_counter()
         WindowIndex(root, args.protocol, cfg, index_dir=tmp)
         print(f"WindowIndex load (stored file): {time.perf_counter() - t:.3f} s")

@@ -22,6 +22,7 @@ from ost_env.ahead import AheadProcess, can_start
 from ost_env.config import ConfigError, EnvConfig
 from ost_env.observe import Encoder, Slots, copy_rng
 from ost_env.spaces import type_codes
+from simgen.cores import cpu_demand, usable_cores
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
 from simgen.window_cut import Window
@@ -310,28 +311,6 @@ class ReplaySource:
         process, self._process = self._process, None
         if process is not None:
             process.close()
-
-
-def cpu_demand() -> float:
-    """How many cores' worth of work wants to run: the larger of the load average of the last
-    minute and the tasks running right now (``/proc/loadavg``, Linux; this one included),
-    since the average lags a minute behind envs that just started (0 where neither is told)."""
-    try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        load = 0.0
-    try:
-        running = int(Path("/proc/loadavg").read_text().split()[3].split("/")[0])
-    except (OSError, ValueError, IndexError):
-        running = 0
-    return max(load, float(running))
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its affinity where the system tells it)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def core_free() -> bool:

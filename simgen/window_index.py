@@ -35,15 +35,12 @@ import pyarrow.parquet as pq
 from simgen.dataset.files import atomic_write
 from simgen.dataset.reader import Dataset, SceneRows
 from simgen.dataset.rows import side_by_side
-from simgen.dataset.schemas import EGO_POSE, RowGrid, table_columns
+from simgen.dataset.schemas import EGO_POSE
 from simgen.errors import SimgenError
+from simgen.index_build import INDEX_VERSION, META, SPLITS, auto_workers, build_table
 from simgen.window_cut import Window, assemble, slot_columns, slot_labels
-from simgen.windows import PROTOCOLS, Choice, Classes, WindowConfig, choose, classify, usable_counts
+from simgen.windows import PROTOCOLS, Choice, WindowConfig
 
-INDEX_VERSION = 1
-SPLITS = ("train", "valid", "test")
-_COLUMNS = ["scene_id", "frame", "agent_id", "visible", "in_front"]
-_META = b"simgen.window_index"
 # The track columns a window reads, side by side: floats (FIELDS' name -> column range).
 _FLOATS = ("x", "y", "z", "gps_x", "gps_y", "u", "v", "x1", "y1", "x2", "y2")
 FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 11)}
@@ -94,105 +91,13 @@ def index_key(ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: S
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _per_scene(x: np.ndarray, off: np.ndarray) -> np.ndarray:
-    """Sums of ``x`` (W, sum N) over each scene's agent columns ``off[j]:off[j + 1]``
-    (cumulative sums, as scenes may have no agents): (W, n_scenes)."""
-    cs = np.zeros((x.shape[0], x.shape[1] + 1), dtype=np.int64)
-    np.cumsum(x, axis=1, out=cs[:, 1:])
-    return cs[:, off[1:]] - cs[:, off[:-1]]
-
-
-def _shard_windows(
-    ds: Dataset, rec: dict[str, Any], protocol: str, cfg: WindowConfig, seed: int
-) -> list[tuple[int, int, Choice]]:
-    """The usable windows of one shard's scenes: (scene_id, t0, choice)."""
-    tables = ds.shard_tables(
-        rec,
-        columns={"scenes": ["scene_id", "n_frames"], "frames": ["scene_id"], "tracks": _COLUMNS},
-        as_dictionary=True,
-    )
-    tr = table_columns(tables["tracks"])
-    order = np.lexsort((tr["frame"], tr["scene_id"]))
-    tr = {c: v[order] for c, v in tr.items()}
-    sid = tr["scene_id"]
-    ids, lo = np.unique(sid, return_index=True)
-    hi = np.append(lo[1:], len(sid))
-    span = {int(s): (int(a), int(b)) for s, a, b in zip(ids, lo, hi, strict=True)}
-    n_frames = {r["scene_id"]: r["n_frames"] for r in tables["scenes"].to_pylist()}
-    out = []
-    for T in sorted(set(n_frames.values())):
-        # One (T, sum N) grid of all this shard's T-frame scenes: agents side by side.
-        scenes = [s for s in sorted(n_frames) if n_frames[s] == T and s in span]
-        if not scenes:
-            continue
-        rows = [np.arange(*span[s]) for s in scenes]
-        grids = [RowGrid(tr["frame"][r], tr["agent_id"].codes[r], T) for r in rows]
-        off = np.concatenate([[0], np.cumsum([g.shape[1] for g in grids])]).astype(np.int64)
-        total = int(off[-1])
-        flat = np.concatenate([g.t * total + o + g.i for g, o in zip(grids, off, strict=False)])
-        picked = np.concatenate(rows)
-        masks = {}
-        for name in ("present", "visible", "in_front"):
-            m = np.zeros(T * total, dtype=bool)
-            m[flat] = True if name == "present" else tr[name][picked]
-            masks[name] = m.reshape(T, total)
-        cl = classify(masks["present"], masks["visible"], masks["in_front"], cfg)
-
-        usable = usable_counts(
-            protocol,
-            cfg,
-            _per_scene(cl.in_sight, off),
-            _per_scene(cl.hidden, off),
-            _per_scene(cl.seen, off),
-        )
-        for w, j in zip(*np.nonzero(usable), strict=True):
-            sl = slice(int(off[j]), int(off[j + 1]))
-            part = Classes(cl.starts, cl.in_sight[:, sl], cl.hidden[:, sl], cl.seen[:, sl])
-            agent_id = tr["agent_id"].values[grids[j].keys]
-            choice = choose(part, int(w), agent_id, protocol, cfg, seed, scenes[j])
-            out.append((scenes[j], int(cl.starts[w]), choice))
-    return out
-
-
-def _build_table(
-    ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: SplitConfig, key: str
-) -> pa.Table:
-    found = [w for rec in ds.shards for w in _shard_windows(ds, rec, protocol, cfg, seed)]
-    found.sort(key=lambda w: (w[0], w[1]))
-    sids = np.array([w[0] for w in found], dtype=np.int64)
-    meta = {
-        "key": key,
-        "version": INDEX_VERSION,
-        "protocol": protocol,
-        "config": dataclasses.asdict(cfg),
-        "seed": int(seed),
-        "split": dataclasses.asdict(split),
-    }
-    table = pa.table(
-        {
-            "scene_id": pa.array(sids, pa.int64()),
-            "t0": pa.array([w[1] for w in found], pa.int32()),
-            "split": pa.array([SPLITS[k] for k in split.assign(sids)], pa.string()),
-            "in_sight": pa.array([w[2].in_sight.tolist() for w in found], pa.list_(pa.int32())),
-            "out_of_sight": pa.array(
-                [w[2].out_of_sight.tolist() for w in found], pa.list_(pa.int32())
-            ),
-            "dropped_in_sight": pa.array([w[2].dropped_in_sight for w in found], pa.int32()),
-            "dropped_out_of_sight": pa.array(
-                [w[2].dropped_out_of_sight for w in found], pa.int32()
-            ),
-        }
-    )
-    return table.replace_schema_metadata({_META: json.dumps(meta, sort_keys=True)})
-
-
 def _load_table(path: Path, key: str) -> pa.Table | None:
     """The stored index at ``path`` if it is readable and made for ``key``, else None."""
     if not path.is_file():
         return None
     try:
         table = pq.read_table(path)
-        meta = json.loads((table.schema.metadata or {}).get(_META, b"{}"))
+        meta = json.loads((table.schema.metadata or {}).get(META, b"{}"))
     except (pa.ArrowInvalid, OSError, ValueError):
         return None
     return table if meta.get("key") == key else None
@@ -218,6 +123,9 @@ class WindowIndex:
     too), ``index.counts()`` windows, scenes and dropped agents per split. Windows are
     ordered by scene id, then start frame. ``index_dir`` stores the index elsewhere than
     ``DATASET/windows`` (for a read-only dataset); ``rebuild`` forces a new build.
+    A build reads the shards in ``workers`` processes (``None``: as many as pay, see
+    :mod:`simgen.index_build`; the index is the same for any number) and shows a progress
+    bar with ``progress``.
     """
 
     def __init__(
@@ -229,6 +137,8 @@ class WindowIndex:
         split: SplitConfig | None = None,
         index_dir: str | os.PathLike | None = None,
         rebuild: bool = False,
+        workers: int | None = None,
+        progress: bool = False,
     ):
         if protocol not in PROTOCOLS:
             raise SimgenError(f"unknown protocol {protocol!r}; use one of: {', '.join(PROTOCOLS)}")
@@ -242,8 +152,11 @@ class WindowIndex:
         table = None if rebuild else _load_table(self.path, key)
         self.built = table is None  # True when this call built the index (not reused)
         if table is None:
-            table = _build_table(
-                self.dataset, protocol, self.config, self.seed, self.split_config, key
+            if workers is not None and workers < 1:
+                raise SimgenError(f"workers must be at least 1, got {workers}")
+            n = auto_workers(self.dataset) if workers is None else workers
+            table = build_table(
+                self.dataset, protocol, self.config, self.seed, self.split_config, key, n, progress
             )
             try:
                 folder.mkdir(parents=True, exist_ok=True)

@@ -121,6 +121,8 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
     just started, e.g. the workers of a vector env); idle, core_free says yes."""
     import os
 
+    from simgen import cores as cores_module
+
     cores = sources.usable_cores()
     monkeypatch.setattr(os, "getloadavg", lambda: (float(cores), 0.0, 0.0))
     assert not sources.core_free()
@@ -129,7 +131,7 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
     assert env.unwrapped._source._process is None and env.unwrapped._source._auto is False
     env.close()
     monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
-    real = sources.Path
+    real = cores_module.Path
 
     class Proc:  # /proc/loadavg saying `cores` tasks run now
         def __init__(self, path):
@@ -140,9 +142,9 @@ def test_auto_keeps_the_thread_when_no_core_is_free(dataset, monkeypatch):  # no
                 return f"0.00 0.00 0.00 {cores}/300 1234\n"
             return real(self.path).read_text()
 
-    monkeypatch.setattr(sources, "Path", Proc)
+    monkeypatch.setattr(cores_module, "Path", Proc)
     assert sources.cpu_demand() == cores and not sources.core_free()
-    monkeypatch.setattr(sources, "Path", real)
+    monkeypatch.setattr(cores_module, "Path", real)
     monkeypatch.setattr(sources, "cpu_demand", lambda: 1.0)  # this process alone
     assert sources.core_free() == (cores >= 2)
 

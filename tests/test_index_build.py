@@ -1,0 +1,97 @@
+"""The window index built in parallel (simgen.index_build) and its CLI (python -m simgen.index):
+the same table for any number of workers, when a pool is used, and the errors."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import shutil
+
+import numpy as np
+import pytest
+
+from simgen import cores, index_build
+from simgen.dataset import Dataset
+from simgen.errors import SimgenError
+from simgen.index import main as index_main
+from simgen.window_index import WindowIndex
+from simgen.windows import WindowConfig
+
+CFG = WindowConfig(t_obs=8, t_pred=8, stride=2, min_visible=0.5)
+
+
+def _shard_of(ds: Dataset) -> dict[int, int]:
+    return {sid: k for k, rec in enumerate(ds.shards) for sid in rec["scene_ids"]}
+
+
+@pytest.mark.parametrize("protocol", ["natural", "masked"])
+def test_two_workers_build_the_one_process_table(tiny_dataset, tmp_path, protocol):
+    serial = WindowIndex(tiny_dataset, protocol, CFG, seed=3, index_dir=tmp_path / "a", workers=1)
+    ds = Dataset(tiny_dataset)
+    pooled = WindowIndex(ds, protocol, CFG, seed=3, index_dir=tmp_path / "b", workers=2)
+    assert serial.built and pooled.built
+    shards = {_shard_of(ds)[int(s)] for s in serial.scene_ids()}
+    assert len(shards) == 2, "the test needs windows in both shards"
+    assert pooled.table.equals(serial.table, check_metadata=True)
+    assert len(pooled) == len(serial) > 0
+    # The files the workers checked against the manifest count as checked here too.
+    files = {f["path"] for rec in ds.shards for f in rec["files"].values()}
+    assert ds._checked == files
+    w, v = pooled[len(pooled) - 1], serial[len(serial) - 1]
+    np.testing.assert_array_equal(w.out_of_sight.center2d, v.out_of_sight.center2d)
+
+
+def test_auto_uses_a_pool_only_where_it_pays(tiny_dataset, monkeypatch):
+    ds = Dataset(tiny_dataset)  # 4 scenes in 2 shards: too small for a pool
+    assert index_build.auto_workers(ds) == 1
+    monkeypatch.setattr(index_build, "AUTO_MIN_SCENES", 4)
+    monkeypatch.setattr(index_build, "free_cores", lambda: 8)
+    assert index_build.auto_workers(ds) == 2  # one a shard at most
+    monkeypatch.setattr(index_build, "free_cores", lambda: 1)
+    assert index_build.auto_workers(ds) == 1
+    monkeypatch.setattr(index_build, "free_cores", lambda: 8)
+    monkeypatch.setattr(multiprocessing.current_process(), "daemon", True)  # a pool's worker
+    assert index_build.auto_workers(ds) == 1
+
+
+def test_free_cores_counts_this_process_as_using_one(monkeypatch):
+    monkeypatch.setattr(cores, "usable_cores", lambda: 8)
+    for demand, free in [(1.0, 8), (0.2, 8), (3.4, 6), (8.0, 1), (20.0, 1)]:
+        monkeypatch.setattr(cores, "cpu_demand", lambda d=demand: d)
+        assert cores.free_cores() == free, demand
+
+
+def test_a_corrupt_shard_is_named_by_the_workers(tiny_dataset, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    rec = json.loads((root / "manifest.json").read_text())["shards"][1]["files"]["tracks"]
+    path = root / rec["path"]
+    path.write_bytes(path.read_bytes()[:-100])
+    with pytest.raises(SimgenError, match="does not match its checksum.*--resume"):
+        WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=2)
+    assert not (tmp_path / "ix").exists() or not list((tmp_path / "ix").iterdir())
+    with pytest.raises(SimgenError, match="workers must be at least 1"):
+        WindowIndex(tiny_dataset, "natural", CFG, index_dir=tmp_path / "ix", workers=0)
+
+
+def test_cli_builds_then_reuses_each_protocol(tiny_dataset, tmp_path, capsys):
+    flags = [str(tiny_dataset), "--t-obs", "8", "--t-pred", "8", "--stride", "2"]
+    flags += ["--index-dir", str(tmp_path), "--workers", "2", "--quiet"]
+    assert index_main(flags) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in out] == ["natural", "masked"]
+    assert all("built in" in line for line in out)
+    assert index_main(flags) == 0
+    again = capsys.readouterr().out.splitlines()
+    assert all("already built" in line for line in again)
+    # The file is the one WindowIndex finds for the same settings (default min_visible).
+    index = WindowIndex(tiny_dataset, "natural", WindowConfig(8, 8, 2), index_dir=tmp_path)
+    assert not index.built and str(index.path) in again[0]
+    assert f"natural: {len(index)} windows" in again[0]
+
+
+def test_cli_refuses_bad_input_in_one_sentence(tmp_path, capsys):
+    assert index_main([str(tmp_path / "none")]) == 2
+    assert "no manifest.json" in capsys.readouterr().err
+    assert index_main([str(tmp_path), "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err
