@@ -7,7 +7,10 @@ is the same whatever the number of workers.
 when it pays: a dataset of at least ``AUTO_MIN_SCENES`` scenes in two shards or more, two
 cores or more free (:func:`simgen.cores.free_cores`), and not in a daemonic process (a
 vector env's or a DataLoader's workers, which may not start processes); then one worker a
-free core, at most one a shard and ``AUTO_MAX_WORKERS``.
+free core, at most one a shard and ``AUTO_MAX_WORKERS``. On Linux the workers are forked,
+as a DataLoader's: a user's script that builds an index at its top level, without an
+``if __name__ == "__main__":`` guard, works (spawned workers would run it again) and the
+workers start without importing anything; elsewhere they are spawned.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -127,7 +131,7 @@ def find_windows(
     ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, workers: int, progress: bool
 ) -> Found:
     """Every shard's windows, shard after shard (``workers`` 1) or in a pool of ``workers``
-    spawned processes, each reading the shards with its own :class:`Dataset`. Files the
+    processes, each reading the shards with its own :class:`Dataset`. Files the
     workers checked against their checksums count as checked in ``ds`` too."""
     bar = tqdm(total=len(ds.shards), unit="shard", desc="window index", disable=not progress)
     found: Found = []
@@ -137,7 +141,7 @@ def find_windows(
                 found += shard_windows(ds, rec, protocol, cfg, seed)
                 bar.update()
             return found
-        ctx = multiprocessing.get_context("spawn")
+        ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
         n = min(workers, len(ds.shards))
         init = (str(ds.root), ds.verify)
         try:

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -95,3 +99,22 @@ def test_cli_refuses_bad_input_in_one_sentence(tmp_path, capsys):
     assert "no manifest.json" in capsys.readouterr().err
     assert index_main([str(tmp_path), "--workers", "0"]) == 2
     assert "--workers must be at least 1" in capsys.readouterr().err
+
+
+def test_a_script_without_a_main_guard_builds_with_workers(tiny_dataset, tmp_path):
+    """A notebook-style script calling WindowIndex at its top level: the workers must not run
+    the script again (as spawned ones would, and fail before the pool starts)."""
+    script = tmp_path / "top_level.py"
+    script.write_text(
+        "from simgen.window_index import WindowIndex\n"
+        "from simgen.windows import WindowConfig\n"
+        f"ix = WindowIndex({str(tiny_dataset)!r}, 'natural', WindowConfig(8, 8, 2), "
+        f"index_dir={str(tmp_path / 'ix')!r}, workers=2)\n"
+        "print('windows', len(ix))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("windows ") == 1
