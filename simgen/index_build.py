@@ -3,6 +3,11 @@ process or in a pool of worker processes (one shard a task), then put in one tab
 scene and start-frame order. What a shard holds depends on that shard alone, so the table
 is the same whatever the number of workers.
 
+Each shard's windows are kept as a *part* beside the index (:func:`part_folder`,
+:func:`part_path`: named by the settings and by the shard's checksums), so a dataset that
+grew, an index that differs only by its split, and a build that was interrupted read only
+the shards that have no part yet.
+
 ``workers=None`` (the default of :class:`simgen.window_index.WindowIndex`) picks a pool
 when it pays: a dataset of at least ``AUTO_MIN_SCENES`` scenes in two shards or more, two
 cores or more free (:func:`simgen.cores.free_cores`), and not in a daemonic process (a
@@ -16,18 +21,23 @@ workers start without importing anything; elsewhere they are spawned.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import multiprocessing
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from simgen.cores import free_cores
+from simgen.dataset.files import atomic_write
 from simgen.dataset.reader import Dataset
 from simgen.dataset.schemas import RowGrid, table_columns
 from simgen.errors import SimgenError
@@ -36,11 +46,22 @@ from simgen.windows import Choice, Classes, WindowConfig, choose, classify, usab
 INDEX_VERSION = 1
 SPLITS = ("train", "valid", "test")
 META = b"simgen.window_index"
-AUTO_MIN_SCENES = 200  # below this a pool's start (about 0.5 s a worker) costs what it saves
+AUTO_MIN_SCENES = 200  # below this (about 1 s of work) a pool's start costs what it saves
 AUTO_MAX_WORKERS = 16
 _COLUMNS = ["scene_id", "frame", "agent_id", "visible", "in_front"]
 
-Found = list[tuple[int, int, Choice]]  # (scene_id, t0, agents) of each usable window
+PART_SCHEMA = pa.schema(
+    [
+        ("scene_id", pa.int64()),
+        ("t0", pa.int32()),
+        ("in_sight", pa.list_(pa.int32())),
+        ("out_of_sight", pa.list_(pa.int32())),
+        ("dropped_in_sight", pa.int32()),
+        ("dropped_out_of_sight", pa.int32()),
+    ]
+)
+# (scene_id, t0, agents) of each usable window
+Found = list[tuple[int, int, Choice]]
 
 
 def _per_scene(x: np.ndarray, off: np.ndarray) -> np.ndarray:
@@ -116,42 +137,123 @@ def auto_workers(ds: Dataset) -> int:
 _worker_ds: Dataset | None = None  # in a pool worker: its own Dataset of the same root
 
 
+def part_folder(folder: Path, protocol: str, cfg: WindowConfig, seed: int) -> Path:
+    """Where the per-shard parts of indexes with these settings are kept, under ``folder``
+    (the index's folder): ``parts/<protocol>-<hash of version, config and seed>``. The split
+    is not in it: indexes that differ only by their split share the parts."""
+    spec = {"version": INDEX_VERSION, "protocol": protocol, "seed": int(seed)}
+    spec["config"] = dataclasses.asdict(cfg)
+    h = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    return Path(folder) / "parts" / f"{protocol}-{h}"
+
+
+def part_path(parts: Path, rec: dict[str, Any]) -> Path:
+    """The part file of shard ``rec``: its chunk and a hash of its three files' checksums,
+    so a rewritten shard gets a new part."""
+    sums = "".join(rec["files"][t]["sha256"] for t in sorted(rec["files"]))
+    return (
+        parts / f"{int(rec['chunk']):06d}-{hashlib.sha256(sums.encode()).hexdigest()[:16]}.parquet"
+    )
+
+
+def part_table(found: Found) -> pa.Table:
+    """One shard's windows as a table (the index's columns but the split)."""
+    return pa.table(
+        {
+            "scene_id": pa.array([w[0] for w in found], pa.int64()),
+            "t0": pa.array([w[1] for w in found], pa.int32()),
+            "in_sight": pa.array([w[2].in_sight.tolist() for w in found], pa.list_(pa.int32())),
+            "out_of_sight": pa.array(
+                [w[2].out_of_sight.tolist() for w in found], pa.list_(pa.int32())
+            ),
+            "dropped_in_sight": pa.array([w[2].dropped_in_sight for w in found], pa.int32()),
+            "dropped_out_of_sight": pa.array(
+                [w[2].dropped_out_of_sight for w in found], pa.int32()
+            ),
+        },
+        schema=PART_SCHEMA,
+    )
+
+
+def load_part(path: Path) -> pa.Table | None:
+    """The part at ``path`` if it is there and readable with the parts' columns, else None."""
+    if not path.is_file():
+        return None
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowInvalid, OSError):
+        return None
+    try:  # Parquet names a list's values "element", Arrow "item": the built parts' names
+        return table.select(PART_SCHEMA.names).cast(PART_SCHEMA)
+    except (KeyError, pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+
+
+def shard_part(
+    ds: Dataset, rec: dict[str, Any], protocol: str, cfg: WindowConfig, seed: int, parts: Path
+) -> pa.Table:
+    """Shard ``rec``'s windows, found and written to its part file (atomically)."""
+    table = part_table(shard_windows(ds, rec, protocol, cfg, seed))
+    try:
+        parts.mkdir(parents=True, exist_ok=True)
+        atomic_write(part_path(parts, rec), lambda tmp: pq.write_table(table, tmp))
+    except OSError as exc:
+        raise SimgenError(
+            f"cannot write the window index to {parts.parent.parent} ({exc.strerror}); "
+            "pass index_dir= (--index-dir) a writable folder"
+        ) from None
+    return table
+
+
 def _worker_init(root: str, verify: bool) -> None:
     global _worker_ds
     _worker_ds = Dataset(root, verify=verify, cache_bytes=0)
 
 
-def _worker_task(k: int, protocol: str, cfg: WindowConfig, seed: int) -> tuple[Found, set[str]]:
+def _worker_task(
+    k: int, protocol: str, cfg: WindowConfig, seed: int, parts: Path
+) -> tuple[pa.Table, set[str]]:
     assert _worker_ds is not None
-    found = shard_windows(_worker_ds, _worker_ds.shards[k], protocol, cfg, seed)
-    return found, set(_worker_ds._checked)
+    table = shard_part(_worker_ds, _worker_ds.shards[k], protocol, cfg, seed, parts)
+    return table, set(_worker_ds._checked)
 
 
-def find_windows(
-    ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, workers: int, progress: bool
-) -> Found:
-    """Every shard's windows, shard after shard (``workers`` 1) or in a pool of ``workers``
-    processes, each reading the shards with its own :class:`Dataset`. Files the
-    workers checked against their checksums count as checked in ``ds`` too."""
-    bar = tqdm(total=len(ds.shards), unit="shard", desc="window index", disable=not progress)
-    found: Found = []
+def find_parts(
+    ds: Dataset,
+    protocol: str,
+    cfg: WindowConfig,
+    seed: int,
+    parts: Path,
+    workers: int,
+    progress: bool,
+) -> list[pa.Table]:
+    """Every shard's part, in shard order: read where a part of this shard's content is kept
+    in ``parts``, else found (shard after shard, or in a pool of ``workers`` processes, each
+    reading with its own :class:`Dataset`) and kept. So an interrupted build resumes, and a
+    dataset that grew has only its new shards read. Files the workers checked against their
+    checksums count as checked in ``ds`` too."""
+    out: dict[int, pa.Table] = {}
+    for k, rec in enumerate(ds.shards):
+        table = load_part(part_path(parts, rec))
+        if table is not None:
+            out[k] = table
+    todo = [k for k in range(len(ds.shards)) if k not in out]
+    bar = tqdm(total=len(todo), unit="shard", desc="window index", disable=not progress)
     with bar:
-        if workers <= 1 or len(ds.shards) <= 1:
-            for rec in ds.shards:
-                found += shard_windows(ds, rec, protocol, cfg, seed)
+        if workers <= 1 or len(todo) <= 1:
+            for k in todo:
+                out[k] = shard_part(ds, ds.shards[k], protocol, cfg, seed, parts)
                 bar.update()
-            return found
+            return [out[k] for k in range(len(ds.shards))]
         ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
-        n = min(workers, len(ds.shards))
         init = (str(ds.root), ds.verify)
         try:
-            with ProcessPoolExecutor(n, ctx, initializer=_worker_init, initargs=init) as pool:
-                jobs = [
-                    pool.submit(_worker_task, k, protocol, cfg, seed) for k in range(len(ds.shards))
-                ]
-                for job in jobs:  # in shard order
-                    part, checked = job.result()
-                    found += part
+            with ProcessPoolExecutor(
+                min(workers, len(todo)), ctx, initializer=_worker_init, initargs=init
+            ) as pool:
+                jobs = {k: pool.submit(_worker_task, k, protocol, cfg, seed, parts) for k in todo}
+                for k, job in jobs.items():
+                    out[k], checked = job.result()
                     ds._checked |= checked
                     bar.update()
         except BrokenProcessPool:
@@ -159,7 +261,7 @@ def find_windows(
                 "a worker process building the window index died (out of memory?); "
                 "pass workers=1 (--workers 1) or free memory and retry"
             ) from None
-    return found
+    return [out[k] for k in range(len(ds.shards))]
 
 
 def build_table(
@@ -169,15 +271,22 @@ def build_table(
     seed: int,
     split: Any,
     key: str,
+    folder: Path,
     workers: int = 1,
     progress: bool = False,
 ) -> pa.Table:
     """The index table of ``ds``: one row per usable window, ordered by scene and start
     frame, with its split (``split``, a :class:`simgen.window_index.SplitConfig`) and the
-    build's settings and ``key`` in the schema metadata."""
-    found = find_windows(ds, protocol, cfg, seed, workers, progress)
-    found.sort(key=lambda w: (w[0], w[1]))
-    sids = np.array([w[0] for w in found], dtype=np.int64)
+    build's settings and ``key`` in the schema metadata; the shards' parts are kept in
+    :func:`part_folder` of ``folder``."""
+    parts = find_parts(
+        ds, protocol, cfg, seed, part_folder(folder, protocol, cfg, seed), workers, progress
+    )
+    table = pa.concat_tables(parts)
+    table = table.take(pc.sort_indices(table, [("scene_id", "ascending"), ("t0", "ascending")]))
+    sids = table["scene_id"].to_numpy()
+    splits = pa.array([SPLITS[k] for k in split.assign(sids)], pa.string())
+    table = table.add_column(2, "split", splits).combine_chunks()
     meta = {
         "key": key,
         "version": INDEX_VERSION,
@@ -186,19 +295,4 @@ def build_table(
         "seed": int(seed),
         "split": dataclasses.asdict(split),
     }
-    table = pa.table(
-        {
-            "scene_id": pa.array(sids, pa.int64()),
-            "t0": pa.array([w[1] for w in found], pa.int32()),
-            "split": pa.array([SPLITS[k] for k in split.assign(sids)], pa.string()),
-            "in_sight": pa.array([w[2].in_sight.tolist() for w in found], pa.list_(pa.int32())),
-            "out_of_sight": pa.array(
-                [w[2].out_of_sight.tolist() for w in found], pa.list_(pa.int32())
-            ),
-            "dropped_in_sight": pa.array([w[2].dropped_in_sight for w in found], pa.int32()),
-            "dropped_out_of_sight": pa.array(
-                [w[2].dropped_out_of_sight for w in found], pa.int32()
-            ),
-        }
-    )
     return table.replace_schema_metadata({META: json.dumps(meta, sort_keys=True)})

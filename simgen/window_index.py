@@ -156,7 +156,15 @@ class WindowIndex:
                 raise SimgenError(f"workers must be at least 1, got {workers}")
             n = auto_workers(self.dataset) if workers is None else workers
             table = build_table(
-                self.dataset, protocol, self.config, self.seed, self.split_config, key, n, progress
+                self.dataset,
+                protocol,
+                self.config,
+                self.seed,
+                self.split_config,
+                key,
+                folder,
+                n,
+                progress,
             )
             try:
                 folder.mkdir(parents=True, exist_ok=True)

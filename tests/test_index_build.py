@@ -18,7 +18,7 @@ from simgen import cores, index_build
 from simgen.dataset import Dataset
 from simgen.errors import SimgenError
 from simgen.index import main as index_main
-from simgen.window_index import WindowIndex
+from simgen.window_index import SplitConfig, WindowIndex
 from simgen.windows import WindowConfig
 
 CFG = WindowConfig(t_obs=8, t_pred=8, stride=2, min_visible=0.5)
@@ -73,7 +73,9 @@ def test_a_corrupt_shard_is_named_by_the_workers(tiny_dataset, tmp_path):
     path.write_bytes(path.read_bytes()[:-100])
     with pytest.raises(SimgenError, match="does not match its checksum.*--resume"):
         WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=2)
-    assert not (tmp_path / "ix").exists() or not list((tmp_path / "ix").iterdir())
+    # No index; the good shard's part is kept for the next build.
+    assert not list((tmp_path / "ix").glob("*.parquet"))
+    assert len(list((tmp_path / "ix" / "parts").rglob("*.parquet"))) <= 1
     with pytest.raises(SimgenError, match="workers must be at least 1"):
         WindowIndex(tiny_dataset, "natural", CFG, index_dir=tmp_path / "ix", workers=0)
 
@@ -118,3 +120,104 @@ def test_a_script_without_a_main_guard_builds_with_workers(tiny_dataset, tmp_pat
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("windows ") == 1
+
+
+def _counting(monkeypatch) -> list[int]:
+    """Record the chunk of every shard whose windows are found (in this process)."""
+    calls: list[int] = []
+    real = index_build.shard_windows
+
+    def counted(ds, rec, *args):
+        calls.append(rec["chunk"])
+        return real(ds, rec, *args)
+
+    monkeypatch.setattr(index_build, "shard_windows", counted)
+    return calls
+
+
+def test_a_grown_dataset_reads_only_its_new_shards(tiny_dataset, tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    full = (root / "manifest.json").read_text()
+    manifest = json.loads(full)
+    first, second = (rec["chunk"] for rec in manifest["shards"])
+    manifest["shards"] = manifest["shards"][:1]  # the dataset before its second chunk
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    calls = _counting(monkeypatch)
+    half = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=1)
+    assert calls == [first] and half.built
+    (root / "manifest.json").write_text(full)  # the second chunk lands
+    grown = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=1)
+    assert calls == [first, second] and grown.built and grown.path != half.path
+    fresh = WindowIndex(tiny_dataset, "natural", CFG, index_dir=tmp_path / "fresh", workers=1)
+    assert grown.table.equals(fresh.table, check_metadata=True)
+    del calls[:]
+    # Another split seed: a new index from the same parts, with the split of a fresh build.
+    other = WindowIndex(
+        root, "natural", CFG, index_dir=tmp_path / "ix", split=SplitConfig(seed=9), workers=1
+    )
+    assert other.built and calls == []
+    again = WindowIndex(
+        tiny_dataset, "natural", CFG, index_dir=tmp_path / "f2", split=SplitConfig(seed=9)
+    )
+    assert other.table.equals(again.table, check_metadata=True)
+    want = SplitConfig(seed=9).assign(other.table["scene_id"].to_numpy())
+    assert other.table["split"].to_pylist() == [index_build.SPLITS[k] for k in want]
+
+
+def test_an_interrupted_build_resumes_and_a_bad_part_is_redone(tiny_dataset, tmp_path, monkeypatch):
+    calls = _counting(monkeypatch)
+    real = index_build.shard_windows
+
+    def dies_on_the_second(ds, rec, *args):
+        if len(calls) == 1:
+            calls.append(rec["chunk"])
+            raise KeyboardInterrupt
+        return real(ds, rec, *args)
+
+    monkeypatch.setattr(index_build, "shard_windows", dies_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        WindowIndex(tiny_dataset, "masked", CFG, index_dir=tmp_path, workers=1)
+    parts = list((tmp_path / "parts").rglob("*.parquet"))
+    assert len(parts) == 1 and not list(tmp_path.glob("*.parquet"))  # no index yet
+    monkeypatch.setattr(index_build, "shard_windows", real)
+    calls.clear()
+    calls_after = _counting(monkeypatch)
+    index = WindowIndex(tiny_dataset, "masked", CFG, index_dir=tmp_path, workers=1)
+    assert len(calls_after) == 1 and index.built  # only the shard not finished
+    fresh = WindowIndex(tiny_dataset, "masked", CFG, index_dir=tmp_path / "f", workers=1)
+    assert index.table.equals(fresh.table, check_metadata=True)
+    del calls_after[:]
+    # A part that cannot be read (or has other columns) is found again, not trusted.
+    parts[0].write_bytes(b"not parquet")
+    rebuilt = WindowIndex(tiny_dataset, "masked", CFG, index_dir=tmp_path, rebuild=True)
+    assert len(calls_after) == 1 and rebuilt.table.equals(fresh.table, check_metadata=True)
+    assert not [p for p in tmp_path.rglob("*") if ".tmp" in p.name]
+
+
+def test_a_rewritten_shard_gets_a_new_part(tiny_dataset, tmp_path):
+    """A shard whose content changed (here: no agent visible any more in one of its tracks
+    files, checksum updated) is read again, whatever its chunk number."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    from simgen.dataset import sha256
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, root)
+    before = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=1)
+    manifest = json.loads((root / "manifest.json").read_text())
+    rec = manifest["shards"][1]
+    path = root / rec["files"]["tracks"]["path"]
+    tracks = pq.read_table(path)
+    k = tracks.schema.get_field_index("visible")
+    hidden = pa.array(pc.fill_null(pc.and_(tracks["visible"], False), False))
+    pq.write_table(tracks.set_column(k, "visible", hidden), path)
+    rec["files"]["tracks"]["sha256"] = sha256(path)
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    after = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=1)
+    fresh = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "fresh", workers=1)
+    assert after.table.equals(fresh.table, check_metadata=True)
+    gone = set(rec["scene_ids"])
+    assert gone & set(before.scene_ids().tolist()) and not gone & set(after.scene_ids().tolist())
