@@ -16,6 +16,7 @@ from pathlib import Path
 from simgen.dataset import Dataset
 from simgen.dataset.export import FORMATS, export
 from simgen.errors import SimgenError, cli_errors
+from simgen.index import add_window_args
 from simgen.panorama import panorama_view
 from simgen.scene import Scene
 from simgen.window_cut import scene_windows
@@ -32,15 +33,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("dataset", type=Path, help="dataset folder made by simgen.generate")
     p.add_argument("--format", required=True, choices=FORMATS, help="ost-pkl or jrdb-pkl")
     p.add_argument("--out", type=Path, required=True, help="pickle file to write")
-    p.add_argument("--t-obs", type=int, default=100, help="observed frames (100)")
-    p.add_argument("--t-pred", type=int, default=100, help="predicted frames (100)")
-    p.add_argument("--stride", type=int, default=10, help="frames between window starts (10)")
+    add_window_args(p)
     p.add_argument(
         "--agents", type=int, default=3,
         help="agents per window: windows with fewer are left out (3, as the public loader); 0 keeps all",
     )  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of the masked protocol's draws (0)")
-    p.add_argument("--index-dir", type=Path, default=None, help="where to keep the window index")
     p.add_argument(
         "--view", choices=("auto", "camera", "panorama"), default="auto",
         help="whose pixels: the scene's camera, or its panorama (datasets of --preset jrdb); "

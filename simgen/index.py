@@ -22,6 +22,15 @@ from simgen.window_index import SplitConfig, WindowIndex
 from simgen.windows import PROTOCOLS, WindowConfig
 
 
+def add_window_args(p: argparse.ArgumentParser) -> None:
+    """The flags of a window index's settings (``simgen.index``, ``simgen.export``)."""
+    p.add_argument("--t-obs", type=int, default=100, help="observed frames (100)")
+    p.add_argument("--t-pred", type=int, default=100, help="predicted frames (100)")
+    p.add_argument("--stride", type=int, default=10, help="frames between window starts (10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the masked protocol's draws (0)")
+    p.add_argument("--index-dir", type=Path, default=None, help="where to keep the window index")
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m simgen.index",
@@ -33,16 +42,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--protocol", nargs="+", choices=PROTOCOLS, default=list(PROTOCOLS),
         help="protocols to index (default: natural masked)",
     )  # fmt: skip
-    p.add_argument("--t-obs", type=int, default=100, help="observed frames (100)")
-    p.add_argument("--t-pred", type=int, default=100, help="predicted frames (100)")
-    p.add_argument("--stride", type=int, default=10, help="frames between window starts (10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the masked protocol's draws (0)")
+    add_window_args(p)
     p.add_argument("--split-seed", type=int, default=0, help="seed of the scene split (0)")
     p.add_argument(
         "--workers", type=int, default=None,
         help="processes reading the shards (default: one a free core, when it pays)",
     )  # fmt: skip
-    p.add_argument("--index-dir", type=Path, default=None, help="where to keep the index")
     p.add_argument("--rebuild", action="store_true", help="build even if an index exists")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
