@@ -281,10 +281,11 @@ def parse_spec(spec: str) -> tuple[str, Path]:
     return kind, Path(path)
 
 
-def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
+def open_data(cfg: DataConfig, split: str, progress: bool = False) -> torch.utils.data.Dataset:
     """The items of one split (train, valid or test; ``all`` for every window, e.g. of a
     test set generated on its own) of ``cfg.spec``; every window is in one split only (sim:
-    by scene; Vi-Fi: by video; JRDB: by sequence)."""
+    by scene; Vi-Fi: by video; JRDB: by sequence). ``progress``: a bar while a sim
+    dataset's window index is built."""
     if split not in SPLITS:
         raise DataError(f"unknown split {split!r}; use one of: {', '.join(SPLITS)}")
     kind, path = parse_spec(cfg.spec)
@@ -313,6 +314,7 @@ def open_data(cfg: DataConfig, split: str) -> torch.utils.data.Dataset:
                 seed=cfg.index_seed + j,
                 split=SplitConfig(seed=cfg.split_seed),
                 index_dir=cfg.index_dir,
+                progress=progress,
             )
             if len(index) == 0:
                 raise DataError(

@@ -133,14 +133,15 @@ def init_distributed(device: torch.device) -> tuple[int, int, torch.device]:
 
 def read_log(out: Path, rank: int, world: int, epoch: int, ds, keys: set) -> None:
     """``OUT/stream/rank-R.json``: the windows this rank took in ``epoch`` (a count), their
-    scenes and the shard chunks those lie in (from the manifest)."""
+    scenes, the shard chunks those lie in (from the manifest), and whether this rank built
+    the window index (rank 0 builds a missing one while the others wait, then read it)."""
     scenes = sorted({int(k[0]) for k in keys})
     index = ds.index
     where = {int(s): int(r["chunk"]) for r in index.dataset.shards for s in r["scene_ids"]}
     blob = {
         "rank": rank, "world_size": world, "epoch": epoch, "windows": len(keys),
         "stream": isinstance(ds, StreamWindows), "scenes": scenes,
-        "shards": sorted({where[s] for s in scenes}),
+        "shards": sorted({where[s] for s in scenes}), "index_built": bool(index.built),
     }  # fmt: skip
     (out / "stream").mkdir(parents=True, exist_ok=True)
     (out / "stream" / f"rank-{rank}.json").write_text(json.dumps(blob))
@@ -177,11 +178,11 @@ def setup(args: argparse.Namespace):
     return model, data_cfg, None
 
 
-def open_splits(args, data_cfg: DataConfig, world: int):
+def open_splits(args, data_cfg: DataConfig, world: int, progress: bool = False):
     """(train, valid) datasets: streamed (:mod:`model.stream`) or in memory, as ``--stream``
     says; a streamed valid set is read whole, in order, by the one rank that validates."""
     said = None if args.stream == "auto" else want_stream(args.stream, data_cfg, None, world)
-    train_ds = open_data(data_cfg, "train")
+    train_ds = open_data(data_cfg, "train", progress)
     if len(train_ds) == 0:
         raise DataError(f"{args.data} has no training windows")
     stream = want_stream("auto", data_cfg, train_ds, world) if said is None else said
@@ -224,7 +225,11 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
     """Train as ``args`` say on this rank of ``world`` (rank 0 validates and writes)."""
     model, data_cfg, resumed = setup(args)
     model.to(device)
-    train_ds, valid_ds = open_splits(args, data_cfg, world)
+    if world > 1 and rank > 0:  # rank 0 builds the window index (if it is not built yet)
+        torch.distributed.barrier()
+    train_ds, valid_ds = open_splits(args, data_cfg, world, progress=not args.quiet and rank == 0)
+    if world > 1 and rank == 0:
+        torch.distributed.barrier()
     To = data_cfg.t_obs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

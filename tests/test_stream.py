@@ -214,7 +214,7 @@ def run(*args, timeout: float = 240) -> subprocess.CompletedProcess:
 @pytest.mark.slow  # two torch processes and an evaluation: ~10 s idle, 25 s loaded
 def test_torchrun_two_ranks_train_on_disjoint_shards(shards12, index, tmp_path):
     torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
-    out, ix = tmp_path / "ddp", shards12.parent / "ix"
+    out, ix = tmp_path / "ddp", tmp_path / "ix"  # no index yet: rank 0 builds it
     proc = run(
         sys.executable, torchrun, "--standalone", "--nproc_per_node", 2,
         "-m", "model.train", "--data", f"sim:{shards12}", "--out", out, "--index-dir", ix,
@@ -223,6 +223,7 @@ def test_torchrun_two_ranks_train_on_disjoint_shards(shards12, index, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     logs = [json.loads((out / "stream" / f"rank-{r}.json").read_text()) for r in range(2)]
     assert [g["world_size"] for g in logs] == [2, 2] and all(g["stream"] for g in logs)
+    assert [g["index_built"] for g in logs] == [True, False]  # rank 1 waited and read it
     a, b = (set(g["shards"]) for g in logs)
     where = shard_of(shards12)
     train = index.split("train")
