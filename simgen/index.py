@@ -60,6 +60,16 @@ def main(argv: list[str] | None = None) -> int:
         raise SimgenError(f"--workers must be at least 1, got {a.workers}")
     cfg = WindowConfig(t_obs=a.t_obs, t_pred=a.t_pred, stride=a.stride).validate()
     ds = Dataset(a.dataset)
+    try:
+        build_each(a, cfg, ds)
+    except KeyboardInterrupt:
+        print("interrupted: the shards indexed so far are kept; rerun to finish", file=sys.stderr)
+        return 130
+    return 0
+
+
+def build_each(a: argparse.Namespace, cfg: WindowConfig, ds: Dataset) -> None:
+    """Build (or find) the index of each protocol asked for and print what it holds."""
     for protocol in dict.fromkeys(a.protocol):
         t0 = time.perf_counter()
         index = WindowIndex(
@@ -77,7 +87,6 @@ def main(argv: list[str] | None = None) -> int:
         how = f"built in {time.perf_counter() - t0:.1f} s" if index.built else "already built"
         per = ", ".join(f"{s} {c['windows'][s]} ({c['scenes'][s]} scenes)" for s in c["windows"])
         print(f"{protocol}: {len(index)} windows: {per}; {how}: {index.path}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import multiprocessing
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -207,6 +208,7 @@ def shard_part(
 
 def _worker_init(root: str, verify: bool) -> None:
     global _worker_ds
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it cancels the rest
     _worker_ds = Dataset(root, verify=verify, cache_bytes=0)
 
 
@@ -247,20 +249,22 @@ def find_parts(
             return [out[k] for k in range(len(ds.shards))]
         ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
         init = (str(ds.root), ds.verify)
+        pool = ProcessPoolExecutor(
+            min(workers, len(todo)), ctx, initializer=_worker_init, initargs=init
+        )
         try:
-            with ProcessPoolExecutor(
-                min(workers, len(todo)), ctx, initializer=_worker_init, initargs=init
-            ) as pool:
-                jobs = {k: pool.submit(_worker_task, k, protocol, cfg, seed, parts) for k in todo}
-                for k, job in jobs.items():
-                    out[k], checked = job.result()
-                    ds._checked |= checked
-                    bar.update()
+            jobs = {k: pool.submit(_worker_task, k, protocol, cfg, seed, parts) for k in todo}
+            for k, job in jobs.items():
+                out[k], checked = job.result()
+                ds._checked |= checked
+                bar.update()
         except BrokenProcessPool:
             raise SimgenError(
                 "a worker process building the window index died (out of memory?); "
                 "pass workers=1 (--workers 1) or free memory and retry"
             ) from None
+        finally:  # on an error or Ctrl-C: the shards started finish (their parts are kept)
+            pool.shutdown(wait=True, cancel_futures=True)
     return [out[k] for k in range(len(ds.shards))]
 
 

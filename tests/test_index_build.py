@@ -221,3 +221,65 @@ def test_a_rewritten_shard_gets_a_new_part(tiny_dataset, tmp_path):
     assert after.table.equals(fresh.table, check_metadata=True)
     gone = set(rec["scene_ids"])
     assert gone & set(before.scene_ids().tolist()) and not gone & set(after.scene_ids().tolist())
+
+
+@pytest.fixture(scope="module")
+def ten_shards(tmp_path_factory) -> Path:
+    """10 scenes, one a simulation: 10 shards (a pool has work left when Ctrl-C comes)."""
+    from conftest import run_generate
+
+    out = tmp_path_factory.mktemp("ten") / "ds"
+    run_generate(["--n", 10, "--frames", 40, "--scenes-per-sim", 1, "--warmup", 30, "--seed", 2,
+                  "--quiet", "--out", out])  # fmt: skip
+    return out
+
+
+def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
+    ten_shards, tmp_path, monkeypatch
+):
+    """Ctrl-C during a pooled build: the shards being read finish (their parts are kept), the
+    others are not started, and the rerun reads only what is missing."""
+    import signal
+    import threading
+    import time
+
+    real = index_build.shard_windows
+    first = Dataset(ten_shards).shards[0]["chunk"]
+
+    def slow(ds, rec, *args):  # runs in the forked workers
+        if rec["chunk"] != first:
+            time.sleep(1.5)
+        return real(ds, rec, *args)
+
+    monkeypatch.setattr(index_build, "shard_windows", slow)
+    timer = threading.Timer(0.7, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=2)
+    timer.join()
+    kept = list((tmp_path / "parts").rglob("*.parquet"))
+    # The first shard, the 2 being read and the 3 a pool queues ahead; 10 without the cancel.
+    assert 1 <= len(kept) <= 6 and not list(tmp_path.glob("*.parquet"))
+    monkeypatch.setattr(index_build, "shard_windows", real)
+    calls = _counting(monkeypatch)
+    index = WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=1)
+    assert len(calls) == 10 - len(kept)
+    fresh = WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path / "f", workers=1)
+    assert index.table.equals(fresh.table, check_metadata=True) and len(index) > 0
+
+
+def test_cli_says_an_interrupted_build_is_kept(tiny_dataset, tmp_path, monkeypatch, capsys):
+    real = index_build.shard_windows
+    seen: list[int] = []
+
+    def interrupted(ds, rec, *args):
+        seen.append(rec["chunk"])
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+        return real(ds, rec, *args)
+
+    monkeypatch.setattr(index_build, "shard_windows", interrupted)
+    flags = [str(tiny_dataset), "--protocol", "natural", "--index-dir", str(tmp_path)]
+    assert index_main([*flags, "--workers", "1", "--quiet"]) == 130
+    assert "interrupted: the shards indexed so far are kept; rerun" in capsys.readouterr().err
+    assert len(list((tmp_path / "parts").rglob("*.parquet"))) == 1
