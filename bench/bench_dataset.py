@@ -7,13 +7,16 @@ Prints: ``Dataset[i]`` scenes/s in order and in shuffled order (each from a fres
 ``Dataset``, so shard decoding is included, then again with the shards cached), the
 ``WindowIndex`` build time with each of ``--index-workers`` processes (default 1 and 2;
 built into a temporary folder, the dataset is not written to; the tables are checked equal),
+the resident memory an open index holds a window,
 windows/s in shuffled order (cold and cached), and the peak resident memory.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +33,36 @@ from simgen.windows import WindowConfig  # noqa: E402
 
 def rate(n: int, seconds: float) -> str:
     return f"{n / seconds:8.0f} /s ({seconds / n * 1e3:6.2f} ms each)"
+
+
+_HELD = """
+import gc, os, sys
+from simgen import WindowIndex, WindowConfig
+from simgen.dataset import Dataset
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+root, protocol, tmp, t_obs, t_pred, stride = sys.argv[1:]
+cfg = WindowConfig(t_obs=int(t_obs), t_pred=int(t_pred), stride=int(stride))
+ds = Dataset(root)
+WindowIndex(ds, protocol, cfg, index_dir=tmp)
+gc.collect()
+before = rss()
+copies = [WindowIndex(ds, protocol, cfg, index_dir=tmp) for _ in range(10)]
+gc.collect()
+print((rss() - before) / sum(len(c) for c in copies))
+"""
+
+
+def index_bytes(root: Path, protocol: str, cfg: WindowConfig, tmp: str) -> float:
+    """Resident bytes an open WindowIndex holds a window: 10 copies of the stored index
+    opened in a fresh process (so no memory freed earlier is reused), Linux only."""
+    argv = [str(root), protocol, tmp, str(cfg.t_obs), str(cfg.t_pred), str(cfg.stride)]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    out = subprocess.run(
+        [sys.executable, "-c", _HELD, *argv], capture_output=True, text=True, env=env, check=True
+    )
+    return float(out.stdout.split()[-1])
 
 
 def scenes_per_s(root: Path, order: np.ndarray, cache: int) -> tuple[float, float]:
@@ -87,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         WindowIndex(root, args.protocol, cfg, index_dir=tmp)
         print(f"WindowIndex load (stored file): {time.perf_counter() - t:.3f} s")
+        held = index_bytes(root, args.protocol, cfg, tmp)
+        print(f"WindowIndex in memory: {held:.0f} B a window (resident, 10 copies, fresh process)")
         index = WindowIndex(Dataset(root, cache_bytes=cache), args.protocol, cfg, index_dir=tmp)
         m = min(args.windows, len(index))
         # Fully shuffled: any window after any other. Scene-grouped: scenes in a random

@@ -109,10 +109,11 @@ class _Lists:
     def __init__(self, col: pa.ChunkedArray):
         col = col.combine_chunks()
         self.offsets = col.offsets.to_numpy() - col.offsets[0].as_py()
-        self.values = pc.list_flatten(col).to_numpy().astype(np.int64)
+        self.offsets = self.offsets.astype(np.int64)
+        self.values = pc.list_flatten(col).to_numpy()  # int32: half the memory of int64
 
     def __getitem__(self, k: int) -> np.ndarray:
-        return self.values[self.offsets[k] : self.offsets[k + 1]]
+        return self.values[self.offsets[k] : self.offsets[k + 1]].astype(np.int64)
 
 
 class WindowIndex:
@@ -174,10 +175,12 @@ class WindowIndex:
                     f"cannot write the window index to {folder} ({exc.strerror}); "
                     "pass index_dir= a writable folder"
                 ) from None
-        self.table, self._last = table, None  # _last: the SceneWindows last read
+        # The table is not kept (``table`` reads the file again): what is used of it is held
+        # as the numpy arrays below, about 70 B a window against 190 B with the table.
+        self._last = None  # the SceneWindows last read
         self._rows = np.arange(table.num_rows)
         self._scene = table["scene_id"].to_numpy()
-        self._t0 = table["t0"].to_numpy().astype(np.int64)
+        self._t0 = table["t0"].to_numpy()  # int32
         split_names = table["split"].to_numpy(zero_copy_only=False).astype(str)
         self._split = np.full(len(split_names), -1, dtype=np.int8)
         for k, name in enumerate(SPLITS):
@@ -189,6 +192,17 @@ class WindowIndex:
 
     def __len__(self) -> int:
         return len(self._rows)
+
+    @property
+    def table(self) -> pa.Table:
+        """The whole index as stored (every split's rows), read from :attr:`path`."""
+        try:
+            return pq.read_table(self.path)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise SimgenError(
+                f"the window index {self.path} cannot be read any more ({exc}); "
+                "open the WindowIndex again to rebuild it"
+            ) from None
 
     def split(self, name: str) -> WindowIndex:
         """The windows of the scenes in split ``name`` (train, valid or test)."""
@@ -323,7 +337,7 @@ class SceneWindows(Sequence):
             w = np.repeat(np.arange(len(rows)), n)  # window and place of each listed agent
             k = np.arange(n.sum()) - np.repeat(n.cumsum() - n, n)
             cols[w, first + k], used[w, first + k] = lists.values[np.repeat(lo, n) + k], True
-        t0 = ix._t0[rows]
+        t0 = ix._t0[rows].astype(np.int64)
         t = (t0[:, None] + np.arange(cfg.length))[:, :, None]
         r = np.where(used[:, None], self.row[t, cols[:, None]], self.n_rows)  # (n, L, S)
         floats, flags, r = side_by_side(self.tracks, _FLOATS, _FLAGS, r, self.n_rows)
