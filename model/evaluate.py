@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         blob = checkpoint.read(path)
         model = checkpoint.load_model(blob).to(device)
         data_cfg = checkpoint.data_config(blob, spec=args.data)
-        ds = open_data(data_cfg, args.split)
+        ds = open_data(data_cfg, args.split, progress=not args.quiet)
         if len(ds) == 0:
             raise DataError(f"{args.data} has no {args.split} windows")
         batches = torch.utils.data.DataLoader(
