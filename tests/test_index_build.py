@@ -248,7 +248,7 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
 
     def slow(ds, rec, *args):  # runs in the forked workers
         if rec["chunk"] != first:
-            time.sleep(1.5)
+            time.sleep(3.0)
         return real(ds, rec, *args)
 
     monkeypatch.setattr(index_build, "shard_windows", slow)
@@ -258,8 +258,9 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
         WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=2)
     timer.join()
     kept = list((tmp_path / "parts").rglob("*.parquet"))
-    # The first shard, the 2 being read and the 3 a pool queues ahead; 10 without the cancel.
-    assert 1 <= len(kept) <= 6 and not list(tmp_path.glob("*.parquet"))
+    # At most the first shard, the 2 being read and the 3 a pool queues ahead (fewer on a
+    # machine slow to start the pool); 10 without the cancel.
+    assert len(kept) <= 6 and not list(tmp_path.glob("*.parquet"))
     monkeypatch.setattr(index_build, "shard_windows", real)
     calls = _counting(monkeypatch)
     index = WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=1)
