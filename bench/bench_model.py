@@ -42,7 +42,9 @@ from model.train import main as train_main  # noqa: E402
 # as a few near-camera targets carry much of the squared error; scoring is cheap.
 QUICK = {"train_scenes": 240, "test_scenes": 200, "epochs": 10, "t_obs": 30, "t_pred": 30}
 FULL = {"train_scenes": 400, "test_scenes": 100, "epochs": 15, "t_obs": 100, "t_pred": 100}
-COLUMNS = ("SUM", "MSE-D", "MSE-P", "SUM_win", "ADE", "FDE", "world_m", "train_windows_per_s")
+COLUMNS = (
+    "SUM", "MSE-D", "MSE-P", "SUM_win", "SUM_near", "ADE", "FDE", "world_m", "train_windows_per_s",
+)  # fmt: skip
 # --cameras random: each clip's camera mount drawn about the default (1.6 m up, 0.05 rad
 # down): height +-0.4 m, pitch +-0.08 rad, roll +-0.03 rad, yaw +-0.1 rad, so a model meets
 # cameras at test time that it never trained on and no model can memorise one mapping.
@@ -215,6 +217,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {r['model']} | " + " | ".join([*(fmt(r[c]) for c in COLUMNS), *extra]) + " |")
     for line in goals({r["model"]: r["SUM"] for r in rows}):
         print(line)
+    share = rows[0].get("near_share", float("nan"))
+    print(f"on the {100 * share:.1f} % of targets that stay near the image (SUM_near):")
+    for line in goals({r["model"]: r["SUM_near"] for r in rows}):
+        print(f"  {line}")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "bench_model.json").write_text(

@@ -34,7 +34,7 @@ from model.metrics import UNITS
 from model.train import pick_device
 from simgen.errors import cli_errors
 
-COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "ATE-RMSE", "RPE-RMSE", "world_m")
+COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "ATE-RMSE", "RPE-RMSE", "SUM_near", "world_m")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -76,7 +76,8 @@ def table(rows: list[dict[str, Any]], units: str) -> str:
     unit = "px^2" if units == "px" else "px^2/2048"
     head = ["model", *COLUMNS, "windows"]
     lines = [
-        f"MSE-D, MSE-P, SUM in {unit}; ADE, FDE, ATE-RMSE, RPE-RMSE in px; world_m in metres",
+        f"MSE-D, MSE-P, SUM in {unit}; ADE, FDE, ATE-RMSE, RPE-RMSE in px; world_m in metres; "
+        "SUM_near: the targets whose truth stays within one image size of the image centre",
         " | ".join(head),
         " | ".join("---" for _ in head),
     ]

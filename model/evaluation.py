@@ -7,6 +7,12 @@ MSE-P is taken on the predicted future frames (the forecast alone). The paper's 
 decoder's output and the public code's reported ``loss_pred`` cover the whole window
 ``t_s:t_p`` instead (observed frames too); that figure is ``MSE-P_win`` (and ``SUM_win`` =
 MSE-D + MSE-P_win), beside the paper's numbers.
+
+``SUM_near`` (and ``MSE-D_near``, ``MSE-P_near``) score only the targets whose truth stays
+within one image size of the image centre at every frame it is valid (``near_share`` of
+them): a simulated agent beside the camera, whose box is in view, has its ground reference
+point thousands of pixels off the image, and such targets carry much of every model's SUM;
+the real sets' annotated boxes lie inside the image.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ def evaluate(
         k: [] for k in ("d", "dt", "dm", "f", "ft", "fm", "w", "wt", "wm")
     }
     world: list[np.ndarray] = []
+    px: list[np.ndarray] = []  # each target's pixels per unit (its image size), (n, 2)
     loss_sum, n_windows, t0 = 0.0, 0, time.perf_counter()
     for b in batches:
         b = b.to(device)
@@ -64,6 +71,7 @@ def evaluate(
         parts["w"].append(_tracks(b.pixels(out.full), agent))
         parts["wt"].append(_tracks(truth, agent))
         parts["wm"].append(_tracks(ok, agent).astype(bool))
+        px.append(b.px[:, None].expand(-1, agent.shape[1], -1)[agent].cpu().double().numpy())
         if out.positions is not None and bool(b.out_pos_ok.any()):
             pm = b.out_pos_ok[:, :, :To] & agent.unsqueeze(-1)
             err = (b.metres(out.positions) - b.metres(b.out_pos[:, :, :To])).norm(dim=-1)
@@ -72,6 +80,17 @@ def evaluate(
     scores = metrics.ost_scores(
         cat["d"], cat["dt"], cat["f"], cat["ft"], cat["dm"], cat["fm"], units=units
     )
+    # Near: every valid truth point within one image size of the centre (units in [-0.5, 1.5]).
+    unit = cat["wt"] / (np.concatenate(px) if px else np.ones((0, 2)))[:, None, :]
+    near = ~(((unit < -0.5) | (unit > 1.5)).any(-1) & cat["wm"]).any(-1)
+    for k in ("SUM", "MSE-D", "MSE-P"):
+        scores[f"{k}_near"] = float("nan")
+    if near.any():
+        part = metrics.ost_scores(
+            *(cat[k][near] for k in ("d", "dt", "f", "ft", "dm", "fm")), units=units
+        )
+        scores.update({f"{k}_near": part[k] for k in ("SUM", "MSE-D", "MSE-P")})
+    scores["near_share"] = float(near.mean()) if len(near) else float("nan")
     scores["MSE-P_win"] = metrics.mse_t(cat["w"], cat["wt"], cat["wm"], units)
     scores["SUM_win"] = scores["MSE-D"] + scores["MSE-P_win"]
     w = np.concatenate(world) if world else np.zeros(0)

@@ -132,3 +132,35 @@ def test_evaluation_gives_mse_p_on_the_future_and_over_the_whole_window_by_hand(
     assert s["SUM"] == pytest.approx(116.0, rel=1e-4)
     assert s["SUM_win"] == pytest.approx(111.8, rel=1e-4)
     assert s["agents"] == 3  # the padding slot left out
+
+
+def test_near_scores_leave_out_targets_whose_truth_leaves_the_image_by_hand():
+    """Target 0 of window 0 is 1.6 image widths from the image's left edge at one future frame
+    (more than one image size from the centre): SUM_near scores the two other targets alone,
+    off by (6, 8) px when denoised (100 px^2) and (0, 4) px in the future (16 px^2); target 0
+    is off by (30, 40) px everywhere (2500 px^2). A point 1.49 widths out stays near."""
+    from test_model_support import hand_batch
+
+    from model.evaluation import evaluate
+    from model.objective import Output
+
+    b = hand_batch(t_obs=6, t_pred=4)  # 640 x 480 px per unit; 3 real targets
+    b.out_vis[0, 0, 8] = torch.tensor([1.6, 0.5])  # far: x = 1024 px, > 1.5 units
+    b.out_vis[1, 0, 2] = torch.tensor([1.49, -0.49])  # near, just
+
+    class Stub(torch.nn.Module):
+        def forward(self, batch):
+            px = batch.px[:, None, None, :]
+            off = torch.zeros_like(batch.out_vis)
+            off[:, :, 6:] = torch.tensor([0.0, 4.0])
+            den = batch.out_vis[:, :, :6] + torch.tensor([6.0, 8.0]) / px
+            den[0, 0] = batch.out_vis[0, 0, :6] + torch.tensor([30.0, 40.0]) / px[0, 0, 0]
+            off[0, 0] = torch.tensor([30.0, 40.0])
+            return Output(denoised=den, full=batch.out_vis + off / px, positions=None)
+
+    s = evaluate(Stub(), [b])
+    assert s["near_share"] == pytest.approx(2 / 3)
+    assert s["MSE-D_near"] == pytest.approx(100.0, rel=1e-4)
+    assert s["MSE-P_near"] == pytest.approx(16.0, rel=1e-4)
+    assert s["SUM_near"] == pytest.approx(116.0, rel=1e-4)
+    assert s["MSE-D"] == pytest.approx((6 * 2500 + 12 * 100) / 18, rel=1e-4)
