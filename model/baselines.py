@@ -90,7 +90,7 @@ class ConstantVelocity(nn.Module):
         s, ok = _inputs(b)
         s = _kalman(s, ok, self.cfg)
         B, O, To, _ = s.shape
-        H = dlt_homography(*b.in_pairs(), self.cfg.dlt_window)
+        H = dlt_homography(*b.in_pairs(), self.cfg.dlt_window, self.cfg.dlt_normalise)
         v = project(H.unsqueeze(1).expand(B, O, To, 3, 3), s, reach=self.cfg.vpp_reach)
         k = min(self.last, To - 1)
         vel = (v[:, :, -1] - v[:, :, -1 - k]) / max(k, 1) if k else torch.zeros_like(v[:, :, -1])

@@ -42,6 +42,7 @@ class ModelConfig:
     vpp_sigma: float = 0.06  # about the denoised position (units, 3 m at 50 m a unit; learned)
     # (vpp_samples 0: the projection of the denoised position itself)
     dlt_window: int = 0  # frames either side pooled by the pairs' homography; 0: all of them
+    dlt_normalise: bool = True  # the pairs' homography on Hartley-normalised points
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit
 
@@ -66,7 +67,7 @@ class ModelConfig:
 
 # fields whose default changed after checkpoints were written without them: the value
 # those checkpoints were trained with
-LEGACY: dict[str, Any] = {"vpp_samples": 0}
+LEGACY: dict[str, Any] = {"vpp_samples": 0, "dlt_normalise": False}
 
 # OST on sim also learns from the L2 between the SDE's output and the exact clean track
 # (``world_loss``): supervision the paper could not have (it trains through pixels only, as

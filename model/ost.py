@@ -99,7 +99,7 @@ class MappingParametersEstimator(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         d = cfg.d_model
-        self.window = cfg.dlt_window
+        self.window, self.normalise = cfg.dlt_window, cfg.dlt_normalise
         self.pairs = PairEncoder(d)
         self.inp = nn.Linear(d + 9, d)
         self.enc = SeqEncoder("transformer", d, cfg.layers, cfg.heads, cfg.dropout)
@@ -108,7 +108,7 @@ class MappingParametersEstimator(nn.Module):
         nn.init.zeros_(self.out.bias)
 
     def forward(self, gps: torch.Tensor, vis: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
-        h0 = dlt_homography(gps, vis, ok, self.window)  # (B, T, 3, 3)
+        h0 = dlt_homography(gps, vis, ok, self.window, self.normalise)  # (B, T, 3, 3)
         tok = torch.cat([self.pairs(gps, vis, ok), h0.flatten(-2)], -1)
         delta = self.out(self.enc(self.inp(tok))).unflatten(-1, (3, 3))
         return normalise_h(h0 + delta)

@@ -299,3 +299,32 @@ def test_checkpoints_from_before_the_expected_projection_load_as_point_projectio
     old = ModelConfig.from_dict(cfg)
     assert old.vpp_samples == 0 and build_model(old).eps is None
     assert build_model(model_config("ost-no-vpp", **TINY)).sde.net.out.out_features == 2
+
+
+def test_normalised_dlt_beats_the_plain_one_on_noisy_pairs_of_a_known_camera():
+    """Hartley's normalisation: pairs of a perspective camera, ground points about (3, -2)
+    units with 0.03-unit noise (1.5 m at 50 m a unit), as the sim's fixes are biased. Both
+    DLTs are exact on clean pairs; on the noisy ones the normalised one's reprojection error
+    of the clean points is lower, in every one of 8 windows."""
+    H = np.array([[0.5, 0.1, 0.3], [0.02, 0.4, 0.5], [0.1, 0.05, 1.0]])
+    b = hand_batch(B=8, A=6, H=H, seed=3)
+    clean = b.in_gps + torch.tensor([3.0, -2.0])  # the same camera, moved under the points
+    shift = torch.tensor([[1.0, 0, -3.0], [0, 1.0, 2.0], [0, 0, 1.0]], dtype=torch.float64)
+    Hs = torch.tensor(H) @ shift  # maps the moved points to the same pixels
+    q = torch.cat([clean.double(), torch.ones_like(clean[..., :1]).double()], -1) @ Hs.T
+    vis = (q[..., :2] / q[..., 2:]).float()
+    ok = torch.ones(clean.shape[:-1], dtype=torch.bool)
+    for norm in (True, False):
+        Hd = dlt_homography(clean, vis, ok, half_window=0, normalise=norm)
+        p = project(Hd.unsqueeze(1).expand(-1, 6, -1, -1, -1), clean)
+        torch.testing.assert_close(p, vis, atol=1e-3, rtol=0)
+    noisy = (
+        clean
+        + 0.03 * torch.from_numpy(np.random.default_rng(0).standard_normal(clean.shape)).float()
+    )
+    err = {}
+    for norm in (True, False):
+        Hd = dlt_homography(noisy, vis, ok, half_window=0, normalise=norm)
+        p = project(Hd.unsqueeze(1).expand(-1, 6, -1, -1, -1), clean)
+        err[norm] = (p - vis).norm(dim=-1).mean(dim=(1, 2))  # (8,) per window
+    assert (err[True] < err[False]).all(), err
