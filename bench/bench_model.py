@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -100,6 +101,10 @@ def goals(sums: dict[str, float]) -> list[str]:
     return out
 
 
+# fields a model of that arch never reads: a run that differs only there is reused
+UNUSED = {"seq": ("dlt_window", "dlt_normalise"), "kalman-seq": ("dlt_window", "dlt_normalise")}
+
+
 def reusable(run: Path, name: str, cfg: dict) -> bool:
     """Whether ``run`` holds a finished training of ``name``: the epochs asked for, and the
     model config this code builds by that name (a run from before a default changed is not
@@ -112,7 +117,9 @@ def reusable(run: Path, name: str, cfg: dict) -> bool:
         got = ModelConfig.from_dict(blob["model_config"])
     except DataError:  # a field this code no longer knows
         return False
-    return blob.get("epoch") == cfg["epochs"] and got == want
+    unused = UNUSED.get(want.arch, ())
+    same = dataclasses.replace(got, **{k: getattr(want, k) for k in unused}) == want
+    return blob.get("epoch") == cfg["epochs"] and same
 
 
 def fmt(v: float) -> str:
