@@ -75,14 +75,20 @@ def test_resume_continues_to_the_asked_epochs(trained, tmp_path):
     assert [r["epoch"] for r in rows] == ["1", "2"]
 
 
-def jrdb_pickle(path, n_windows=6, L=40, N=3, seed=0):
-    """Non-overlapping windows (each its own sequence) in the JRDB layout."""
+def jrdb_pickle(path, n_windows=6, L=40, N=3, seed=0, planar=False):
+    """Non-overlapping windows (each its own sequence) in the JRDB layout. ``planar``: the
+    boxes' bottom centres are a ground-plane homography of the centres' (x, y), so that the
+    pairs determine the camera exactly (else a made-up panorama-like mapping)."""
     g = np.random.default_rng(seed)
     boxes, centres = [], []
     for _ in range(n_windows):
         c = g.uniform(-5, 5, (1, N, 3)) + np.cumsum(g.normal(0, 0.05, (L, N, 3)), 0)
-        u = 1880 + 300 * c[..., 0] / np.maximum(np.abs(c[..., 1]) + 2, 1)
-        v = 240 + 40 * c[..., 2]
+        if planar:  # a camera 1.5 m up looking along +x, 600 px focal length
+            depth = c[..., 0] + 8.0
+            u, v = 1880 - 600 * c[..., 1] / depth, 240 + 600 * 1.5 / depth
+        else:
+            u = 1880 + 300 * c[..., 0] / np.maximum(np.abs(c[..., 1]) + 2, 1)
+            v = 240 + 40 * c[..., 2]
         boxes.append(np.stack([u - 20, v - 60, np.full_like(u, 40), np.full_like(u, 60)], -1))
         centres.append(c)
     with open(path, "wb") as f:

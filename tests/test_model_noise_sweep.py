@@ -207,11 +207,13 @@ def test_bad_noise_flags_get_one_sentence_and_exit_code_2(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def cv_ckpt(tmp_path_factory):
-    """A constant-velocity checkpoint (no learning) and a small JRDB-layout pickle."""
+    """A constant-velocity checkpoint (no learning) and a small JRDB-layout pickle whose
+    pixels are a ground-plane camera of the centres, 6 agents a window (the in-sight pairs
+    fix the camera: noise on them can only cost)."""
     from model.train import main
 
     base = tmp_path_factory.mktemp("noise")
-    jrdb_pickle(base / "jrdb.pkl")
+    jrdb_pickle(base / "jrdb.pkl", N=6, planar=True)
     data = f"jrdb:{base / 'jrdb.pkl'}"
     args = ["--data", data, "--model", "cv", "--epochs", 1, "--t-obs", 20, "--t-pred", 20,
             "--out", base / "cv", "--quiet"]  # fmt: skip
