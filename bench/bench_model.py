@@ -101,8 +101,17 @@ def goals(sums: dict[str, float]) -> list[str]:
     return out
 
 
-# fields a model of that arch never reads: a run that differs only there is reused
-UNUSED = {"seq": ("dlt_window", "dlt_normalise"), "kalman-seq": ("dlt_window", "dlt_normalise")}
+# fields a model never reads (the DLT's: the sequence baselines', and OST's without its MPE
+# or with the true camera): a run that differs only there is reused
+DLT_FIELDS = ("dlt_window", "dlt_normalise")
+
+
+def unused_fields(cfg: ModelConfig) -> tuple[str, ...]:
+    if cfg.arch in ("seq", "kalman-seq"):
+        return DLT_FIELDS
+    if cfg.arch == "ost" and (not cfg.mpe or cfg.camera == "oracle"):
+        return DLT_FIELDS
+    return ()
 
 
 def reusable(run: Path, name: str, cfg: dict) -> bool:
@@ -117,7 +126,7 @@ def reusable(run: Path, name: str, cfg: dict) -> bool:
         got = ModelConfig.from_dict(blob["model_config"])
     except DataError:  # a field this code no longer knows
         return False
-    unused = UNUSED.get(want.arch, ())
+    unused = unused_fields(want)
     same = dataclasses.replace(got, **{k: getattr(want, k) for k in unused}) == want
     return blob.get("epoch") == cfg["epochs"] and same
 

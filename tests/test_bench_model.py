@@ -53,8 +53,8 @@ def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_aske
 
 
 def test_a_run_differing_only_in_a_field_its_arch_never_reads_is_reused(tmp_path):
-    """The transformer reads no DLT: a run trained before dlt_normalise existed is reused for
-    it, not for OST (whose MPE reads it)."""
+    """The transformer and OST with the true camera read no DLT: a run trained before
+    dlt_normalise existed is reused for them, not for OST (whose MPE reads it)."""
     from bench.bench_model import reusable
     from model import checkpoint
     from model.baselines import build_model
@@ -62,7 +62,7 @@ def test_a_run_differing_only_in_a_field_its_arch_never_reads_is_reused(tmp_path
     from model.data import DataConfig
 
     cfg = {"t_obs": 6, "t_pred": 4, "epochs": 3}
-    for name, reused in (("transformer", True), ("ost", False)):
+    for name, reused in (("transformer", True), ("ost", False), ("ost-oracle", True)):
         model = build_model(model_config(name, t_obs=6, t_pred=4, dlt_normalise=False))
         checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
         assert reusable(tmp_path, name, cfg) == reused, name
