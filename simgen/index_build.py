@@ -246,26 +246,31 @@ def find_parts(
             for k in todo:
                 out[k] = shard_part(ds, ds.shards[k], protocol, cfg, seed, parts)
                 bar.update()
-            return [out[k] for k in range(len(ds.shards))]
-        ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
-        init = (str(ds.root), ds.verify)
-        pool = ProcessPoolExecutor(
-            min(workers, len(todo)), ctx, initializer=_worker_init, initargs=init
-        )
-        try:
-            jobs = {k: pool.submit(_worker_task, k, protocol, cfg, seed, parts) for k in todo}
-            for k, job in jobs.items():
-                out[k], checked = job.result()
-                ds._checked |= checked
-                bar.update()
-        except BrokenProcessPool:
-            raise SimgenError(
-                "a worker process building the window index died (out of memory?); "
-                "pass workers=1 (--workers 1) or free memory and retry"
-            ) from None
-        finally:  # on an error or Ctrl-C: the shards started finish (their parts are kept)
-            pool.shutdown(wait=True, cancel_futures=True)
+        else:
+            _pooled(ds, todo, out, (protocol, cfg, seed, parts), workers, bar.update)
     return [out[k] for k in range(len(ds.shards))]
+
+
+def _pooled(ds: Dataset, todo: list[int], out: dict, task: tuple, workers: int, tick) -> None:
+    """Shards ``todo`` read in a pool of ``workers`` processes into ``out``."""
+    ctx = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
+    init = (str(ds.root), ds.verify)
+    pool = ProcessPoolExecutor(
+        min(workers, len(todo)), ctx, initializer=_worker_init, initargs=init
+    )
+    try:
+        jobs = {k: pool.submit(_worker_task, k, *task) for k in todo}
+        for k, job in jobs.items():
+            out[k], checked = job.result()
+            ds._checked |= checked
+            tick()
+    except BrokenProcessPool:
+        raise SimgenError(
+            "a worker process building the window index died (out of memory?); "
+            "pass workers=1 (--workers 1) or free memory and retry"
+        ) from None
+    finally:  # on an error or Ctrl-C: the shards started finish (their parts are kept)
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def build_table(
