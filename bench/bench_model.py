@@ -32,7 +32,7 @@ import torch  # noqa: E402
 
 from model import checkpoint  # noqa: E402
 from model.config import MODELS, ModelConfig, model_config  # noqa: E402
-from model.data import Collate, open_data  # noqa: E402
+from model.data import TRUTHS, Collate, open_data, resolve_truth  # noqa: E402
 from model.errors import DataError  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
 from model.train import main as train_main  # noqa: E402
@@ -114,13 +114,17 @@ def unused_fields(cfg: ModelConfig) -> tuple[str, ...]:
     return ()
 
 
-def reusable(run: Path, name: str, cfg: dict) -> bool:
-    """Whether ``run`` holds a finished training of ``name``: the epochs asked for, and the
+def reusable(run: Path, name: str, cfg: dict, truth: str = "auto") -> bool:
+    """Whether ``run`` holds a finished training of ``name``: the epochs asked for, the
     model config this code builds by that name (a run from before a default changed is not
-    reused; one from before a field was added, with that field's default, is)."""
+    reused; one from before a field was added, with that field's default, is) and targets
+    trained on the same truth frames (``truth``, for the masked windows this bench cuts)."""
     if not (run / "last.pt").is_file():
         return False
     blob = checkpoint.read(run / "last.pt")
+    trained = checkpoint.data_config(blob)
+    if resolve_truth(trained.truth, trained.protocol) != resolve_truth(truth, trained.protocol):
+        return False
     want = model_config(name, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"])
     try:  # fields added since take their defaults
         got = ModelConfig.from_dict(blob["model_config"])
@@ -157,6 +161,11 @@ def main(argv: list[str] | None = None) -> int:
         help="torch threads (1: these small models train as fast, and far faster when "
         "other work shares the cores)",
     )  # fmt: skip
+    p.add_argument(
+        "--truth", choices=TRUTHS, default="auto",
+        help="the targets' truth frames trained on and scored (model.train --truth; auto: "
+        "image, where the target's point lies in the image)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
@@ -177,26 +186,29 @@ def main(argv: list[str] | None = None) -> int:
     generate(train_ds, cfg["train_scenes"], args.train_seed, args.workers, frames, window, sets)
     generate(test_ds, cfg["test_scenes"], args.test_seed, args.workers, frames, window, sets)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
+    # runs trained on the in-image truth (the default) live beside those trained before it
+    truth_tag = "-img" if resolve_truth(args.truth, "masked") == "image" else ""
     rows = []
     for name in args.models:
         runs = []
         for seed in range(args.seeds):
-            tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}"
+            tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}{truth_tag}"
             run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()
-            done = reusable(run, name, cfg)
+            done = reusable(run, name, cfg, args.truth)
             code = 0 if done else train_main([
                 "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
                 "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
                 "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),
                 "--stride", "10", "--quiet", "--device", "cpu", "--seed", str(seed),
+                "--truth", args.truth,
             ])  # fmt: skip
             if code:
                 return code
             train_s = time.perf_counter() - t
             blob = checkpoint.read(run / "best.pt")
             model = checkpoint.load_model(blob)
-            data_cfg = checkpoint.data_config(blob, spec=f"sim:{test_ds}")
+            data_cfg = checkpoint.data_config(blob, spec=f"sim:{test_ds}", truth=args.truth)
             test = open_data(data_cfg, "all")
             scores = evaluate(
                 model, torch.utils.data.DataLoader(test, 64, collate_fn=Collate(data_cfg.t_obs))

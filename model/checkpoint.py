@@ -75,6 +75,11 @@ def load_model(blob: dict[str, Any], expect: str | None = None) -> nn.Module:
     return model
 
 
+# Data config fields added since checkpoints were first written, with the value the code
+# before them had (not today's default): such a checkpoint trains and scores as it did.
+DATA_LEGACY = {"truth": "front"}
+
+
 def data_config(blob: dict[str, Any], **overrides: Any) -> DataConfig:
     """The checkpoint's data config with ``overrides`` (e.g. another ``spec``)."""
-    return DataConfig(**{**blob["data_config"], **overrides})
+    return DataConfig(**{**DATA_LEGACY, **blob["data_config"], **overrides})

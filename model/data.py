@@ -11,7 +11,7 @@ key                shape           meaning
 ``in_gps``         (A, L, 2)       in-sight noisy positions, unit (0 where not ``in_gps_ok``)
 ``in_vis``         (A, L, 2)       in-sight visual track (image point), unit; ``in_vis_ok``
 ``out_gps``        (O, L, 2)       out-of-sight noisy positions (the model reads ``:t_obs``)
-``out_vis``        (O, L, 2)       their hidden visual truth; ``out_vis_ok``
+``out_vis``        (O, L, 2)       their hidden visual truth; ``out_vis_ok`` (see ``TRUTHS``)
 ``out_pos``        (O, L, 2)       their exact world track (sim; ``out_pos_ok`` False on real)
 ``in_agent``       (A,)            a real agent in the slot (``out_agent`` (O,) likewise)
 ``H``              (L, 3, 3)       true ground-plane homography unit -> unit (sim; NaN on real)
@@ -50,6 +50,22 @@ def _fill(a: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 FRAMES = ("auto", "ego", "world")
+# Which frames of a sim target's visual track count as its ground truth (``out_vis_ok``):
+# ``image``: where its point lies in the image, as a real dataset annotates a box only where
+# the person is in view (Vi-Fi's -1 boxes); ``front``: wherever it is in front of the camera,
+# including ground points thousands of pixels off the image (an agent beside the camera);
+# ``auto``: ``image`` for the masked protocol, whose targets are agents in view, and
+# ``front`` for the natural one, whose targets are out of view by definition.
+TRUTHS = ("auto", "image", "front")
+
+
+def resolve_truth(truth: str, protocol: str) -> str:
+    """``truth`` (one of :data:`TRUTHS`) for a window of ``protocol``: image or front."""
+    if truth not in TRUTHS:
+        raise DataError(f"unknown truth {truth!r}; use one of: {', '.join(TRUTHS)}")
+    if truth == "auto":
+        return "image" if protocol == "masked" else "front"
+    return truth
 
 
 @dataclass(frozen=True)
@@ -115,9 +131,10 @@ def homography_unit(
     return H / np.linalg.norm(H, axis=(1, 2), keepdims=True)
 
 
-def window_item(w: Window, frame: str = "auto") -> dict[str, np.ndarray]:
+def window_item(w: Window, frame: str = "auto", truth: str = "auto") -> dict[str, np.ndarray]:
     """One simgen :class:`Window` as an item (see the module table), positions in the
-    :class:`SensorFrame` ``frame``."""
+    :class:`SensorFrame` ``frame``, the targets' visual truth on the frames ``truth`` picks
+    (:data:`TRUTHS`)."""
     u = w.normalised()
     ins, outs = w.in_sight, w.out_of_sight
     sf = SensorFrame.of(w, frame)
@@ -129,7 +146,12 @@ def window_item(w: Window, frame: str = "auto") -> dict[str, np.ndarray]:
     item["in_gps"], item["in_gps_ok"] = _fill(u["in_gps"], ins.gps_valid & ins.present)
     item["in_vis"], item["in_vis_ok"] = _fill(u["in_center2d"], ins.visible & ins.visual_valid)
     item["out_gps"], item["out_gps_ok"] = _fill(u["out_gps"], outs.gps_valid & outs.present)
-    item["out_vis"], item["out_vis_ok"] = _fill(u["out_center2d"], outs.visual_valid)
+    truth_ok = outs.visual_valid
+    if resolve_truth(truth, w.protocol) == "image":
+        with np.errstate(invalid="ignore"):
+            inside = ((u["out_center2d"] >= 0) & (u["out_center2d"] < 1)).all(axis=-1)
+        truth_ok = truth_ok & inside
+    item["out_vis"], item["out_vis_ok"] = _fill(u["out_center2d"], truth_ok)
     item["out_pos"], item["out_pos_ok"] = _fill(u["out_pos"][..., :2], outs.present)
     for k in (*FLOAT_KEYS, *OK_KEYS):
         item[k] = np.ascontiguousarray(np.swapaxes(item[k], 0, 1))
@@ -152,8 +174,10 @@ def window_item(w: Window, frame: str = "auto") -> dict[str, np.ndarray]:
 class SimWindows(torch.utils.data.Dataset):
     """A simgen window index (or one split of it) as a torch dataset of items."""
 
-    def __init__(self, index: WindowIndex, cache: bool = True, frame: str = "auto"):
-        self.index, self.frame = index, frame
+    def __init__(
+        self, index: WindowIndex, cache: bool = True, frame: str = "auto", truth: str = "auto"
+    ):
+        self.index, self.frame, self.truth = index, frame, truth
         self.t_obs, self.t_pred = index.config.t_obs, index.config.t_pred
         self._cache: dict[int, dict[str, np.ndarray]] | None = {} if cache else None
 
@@ -162,9 +186,9 @@ class SimWindows(torch.utils.data.Dataset):
 
     def __getitem__(self, k: int) -> dict[str, np.ndarray]:
         if self._cache is None:
-            return window_item(self.index[k], self.frame)
+            return window_item(self.index[k], self.frame, self.truth)
         if k not in self._cache:  # items are small once trimmed to their agents
-            self._cache[k] = window_item(self.index[k], self.frame)
+            self._cache[k] = window_item(self.index[k], self.frame, self.truth)
         return self._cache[k]
 
 
@@ -267,6 +291,7 @@ class DataConfig:
     split_seed: int = 0
     index_dir: str | None = None  # sim: where the window index is stored (default DATASET/windows)
     frame: str = "auto"  # sim positions: ego (robot frame, as JRDB), world, or auto (ego if moving)
+    truth: str = "auto"  # sim: the targets' truth frames, image or front (TRUTHS); auto by protocol
     # sim, masked, train split: each window this many times, its target drawn with index seeds
     # index_seed .. index_seed + masked_draws - 1 (the paper draws the out-of-sight agent at
     # random in training); valid and test keep the draw of index_seed
@@ -291,6 +316,7 @@ def open_data(cfg: DataConfig, split: str, progress: bool = False) -> torch.util
     kind, path = parse_spec(cfg.spec)
     if cfg.frame not in FRAMES:
         raise DataError(f"unknown sensor frame {cfg.frame!r}; use one of: {', '.join(FRAMES)}")
+    resolve_truth(cfg.truth, cfg.protocol)
     if kind == "sim":
         if not (path / "manifest.json").is_file():
             raise DataError(f"no simgen dataset at {path} (no manifest.json)")
@@ -322,7 +348,11 @@ def open_data(cfg: DataConfig, split: str, progress: bool = False) -> torch.util
                     "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
                 )
             parts.append(
-                SimWindows(index if split == "all" else index.split(split), frame=cfg.frame)
+                SimWindows(
+                    index if split == "all" else index.split(split),
+                    frame=cfg.frame,
+                    truth=cfg.truth,
+                )
             )
         return parts[0] if draws == 1 else torch.utils.data.ConcatDataset(parts)
     from model.real import RealWindows

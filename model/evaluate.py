@@ -50,6 +50,11 @@ def parser() -> argparse.ArgumentParser:
         "--units", default="px", choices=UNITS,
         help="MSE-D/MSE-P/SUM in px^2 (px) or the public OST code's px^2/2048 scale (ost)",
     )  # fmt: skip
+    p.add_argument(
+        "--truth", default=None,
+        help="sim: score the targets' truth on image or front frames (default: the "
+        "checkpoint's; see model.train --truth)",
+    )  # fmt: skip
     p.add_argument("--batch-size", type=int, default=64, help="windows per batch")
     p.add_argument("--device", default="auto", help="cpu, cuda or auto")
     p.add_argument("--out", default=None, help="folder for eval.csv and eval.json")
@@ -147,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.ckpt:
         blob = checkpoint.read(path)
         model = checkpoint.load_model(blob).to(device)
-        data_cfg = checkpoint.data_config(blob, spec=args.data)
+        truth = {} if args.truth is None else {"truth": args.truth}
+        data_cfg = checkpoint.data_config(blob, spec=args.data, **truth)
         ds = open_data(data_cfg, args.split, progress=not args.quiet)
         if len(ds) == 0:
             raise DataError(f"{args.data} has no {args.split} windows")

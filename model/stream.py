@@ -83,7 +83,8 @@ class StreamConfig:
 
 class StreamWindows(torch.utils.data.IterableDataset):
     """The windows of ``index`` (a :class:`WindowIndex` or one split of it) as a stream of
-    items (:func:`model.data.window_item`, positions in sensor frame ``frame``); see the
+    items (:func:`model.data.window_item`, positions in sensor frame ``frame``, truth frames
+    ``truth``); see the
     module docstring. ``rank``/``world_size`` override :func:`dist_info` (e.g. 0 of 1 for a
     validation set read whole on one rank). After a pass in this process, ``peak_held`` is
     the most windows held at once (buffer plus the one being placed), ``peak_buffer_bytes``
@@ -96,9 +97,10 @@ class StreamWindows(torch.utils.data.IterableDataset):
         frame: str = "auto",
         rank: int | None = None,
         world_size: int | None = None,
+        truth: str = "auto",
     ):
         self.cfg = (cfg or StreamConfig()).validate()
-        self.frame, self.epoch = frame, 0
+        self.frame, self.truth, self.epoch = frame, truth, 0
         self.t_obs, self.t_pred = index.config.t_obs, index.config.t_pred
         self.index = copy.copy(index)  # its own reader, with a small cache
         self.index.dataset = Dataset(
@@ -192,7 +194,7 @@ class StreamWindows(torch.utils.data.IterableDataset):
             sw = self.index.scene_windows(sid)
             order = rng.permutation(len(sw)) if rng is not None else range(len(sw))
             for j in order:
-                yield window_item(sw[int(j)], self.frame)
+                yield window_item(sw[int(j)], self.frame, self.truth)
             self.peak_cache_bytes = max(self.peak_cache_bytes, self.index.dataset.cached_bytes)
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
@@ -247,7 +249,7 @@ def open_stream(
         )
     ds = open_data(cfg, split)
     assert isinstance(ds, SimWindows)
-    return StreamWindows(ds.index, stream, frame=cfg.frame, **kw)
+    return StreamWindows(ds.index, stream, frame=cfg.frame, truth=cfg.truth, **kw)
 
 
 def available_bytes() -> int:

@@ -83,6 +83,12 @@ def parser() -> argparse.ArgumentParser:
         "--frame", default="auto", help="sim: ego, world or auto (ego if the camera moves)"
     )
     p.add_argument(
+        "--truth", default="auto",
+        help="sim: the targets' truth frames: image (where the point is in the image, as a "
+        "real annotation), front (wherever in front of the camera) or auto (image for masked, "
+        "front for natural)",
+    )  # fmt: skip
+    p.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE",
         help="override a model config field, e.g. --set vpp_reach=1.0 (repeatable)",
     )  # fmt: skip
@@ -173,7 +179,7 @@ def setup(args: argparse.Namespace):
     data_cfg = DataConfig(
         spec=args.data, protocol=args.protocol, t_obs=args.t_obs, t_pred=args.t_pred,
         stride=args.stride, split_seed=0, index_dir=args.index_dir, frame=args.frame,
-        masked_draws=args.masked_draws,
+        truth=args.truth, masked_draws=args.masked_draws,
     )  # fmt: skip
     return model, data_cfg, None
 
@@ -194,7 +200,7 @@ def open_splits(args, data_cfg: DataConfig, world: int, progress: bool = False):
             "per draw); pass --stream off, or --masked-draws 1"
         )
     cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
-    train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame)
+    train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame, truth=data_cfg.truth)
     plain = dataclasses.replace(cfg, shuffle=False, even=False)
     return train, open_stream(data_cfg, "valid", plain, rank=0, world_size=1)
 

@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import json
 import multiprocessing
+import re
 import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -232,7 +233,8 @@ def find_parts(
     """Every shard's part, in shard order: read where a part of this shard's content is kept
     in ``parts``, else found (shard after shard, or in a pool of ``workers`` processes, each
     reading with its own :class:`Dataset`) and kept. So an interrupted build resumes, and a
-    dataset that grew has only its new shards read. Files the workers checked against their
+    dataset that grew has only its new shards read. Once every shard has its part, parts of
+    shards rewritten since or gone from the dataset are deleted (:func:`prune_parts`). Files the workers checked against their
     checksums count as checked in ``ds`` too."""
     out: dict[int, pa.Table] = {}
     for k, rec in enumerate(ds.shards):
@@ -248,7 +250,22 @@ def find_parts(
                 bar.update()
         else:
             _pooled(ds, todo, out, (protocol, cfg, seed, parts), workers, bar.update)
+    prune_parts(parts, {part_path(parts, rec).name for rec in ds.shards})
     return [out[k] for k in range(len(ds.shards))]
+
+
+PART_NAME = re.compile(r"\d{6}-[0-9a-f]{16}\.parquet")
+
+
+def prune_parts(parts: Path, keep: set[str]) -> int:
+    """Delete the parts in ``parts`` not named in ``keep`` (shards rewritten since, or no
+    longer in the dataset); other files are left alone. Returns how many were deleted."""
+    gone = 0
+    for path in parts.glob("*.parquet") if parts.is_dir() else ():
+        if PART_NAME.fullmatch(path.name) and path.name not in keep:
+            path.unlink(missing_ok=True)
+            gone += 1
+    return gone
 
 
 def _pooled(ds: Dataset, todo: list[int], out: dict, task: tuple, workers: int, tick) -> None:

@@ -66,3 +66,28 @@ def test_a_run_differing_only_in_a_field_its_arch_never_reads_is_reused(tmp_path
         model = build_model(model_config(name, t_obs=6, t_pred=4, dlt_normalise=False))
         checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
         assert reusable(tmp_path, name, cfg) == reused, name
+
+
+def test_a_run_trained_on_other_truth_frames_is_not_reused(tmp_path):
+    """The masked targets' truth (model.data.TRUTHS) changes the loss: a run trained on every
+    frame in front of the camera, or saved before the setting existed, is not reused for the
+    in-image truth, and is for ``--truth front``."""
+    from bench.bench_model import reusable
+    from model import checkpoint
+    from model.baselines import build_model
+    from model.config import model_config
+    from model.data import DataConfig
+
+    cfg = {"t_obs": 6, "t_pred": 4, "epochs": 3}
+    model = build_model(model_config("ost", t_obs=6, t_pred=4))
+    checkpoint.save(tmp_path / "last.pt", model, DataConfig(truth="front"), epoch=3)
+    assert not reusable(tmp_path, "ost", cfg)
+    assert not reusable(tmp_path, "ost", cfg, "image")
+    assert reusable(tmp_path, "ost", cfg, "front")
+    checkpoint.save(tmp_path / "last.pt", model, DataConfig(truth="image"), epoch=3)
+    assert reusable(tmp_path, "ost", cfg)  # auto is image for the masked protocol
+    blob = checkpoint.read(tmp_path / "last.pt")
+    del blob["data_config"]["truth"]  # saved before the setting: every frame in front
+    torch.save(blob, tmp_path / "last.pt")
+    assert not reusable(tmp_path, "ost", cfg)
+    assert reusable(tmp_path, "ost", cfg, "front")

@@ -195,9 +195,10 @@ def test_an_interrupted_build_resumes_and_a_bad_part_is_redone(tiny_dataset, tmp
     assert not [p for p in tmp_path.rglob("*") if ".tmp" in p.name]
 
 
-def test_a_rewritten_shard_gets_a_new_part(tiny_dataset, tmp_path):
+def test_a_rewritten_shard_gets_a_new_part_and_its_old_one_is_deleted(tiny_dataset, tmp_path):
     """A shard whose content changed (here: no agent visible any more in one of its tracks
-    files, checksum updated) is read again, whatever its chunk number."""
+    files, checksum updated) is read again, whatever its chunk number, and its stale part
+    deleted."""
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
@@ -207,6 +208,9 @@ def test_a_rewritten_shard_gets_a_new_part(tiny_dataset, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(tiny_dataset, root)
     before = WindowIndex(root, "natural", CFG, index_dir=tmp_path / "ix", workers=1)
+    (folder,) = (tmp_path / "ix" / "parts").iterdir()
+    old_parts = sorted(p.name for p in folder.glob("*.parquet"))
+    (folder / "notes.parquet").write_text("not a part")  # not a part's name: left alone
     manifest = json.loads((root / "manifest.json").read_text())
     rec = manifest["shards"][1]
     path = root / rec["files"]["tracks"]["path"]
@@ -221,6 +225,12 @@ def test_a_rewritten_shard_gets_a_new_part(tiny_dataset, tmp_path):
     assert after.table.equals(fresh.table, check_metadata=True)
     gone = set(rec["scene_ids"])
     assert gone & set(before.scene_ids().tolist()) and not gone & set(after.scene_ids().tolist())
+    # the rewritten shard's old part is deleted; the others' stay
+    new_parts = sorted(p.name for p in folder.glob("*.parquet") if p.name != "notes.parquet")
+    assert len(new_parts) == len(old_parts) == len(manifest["shards"])
+    (stale,) = set(old_parts) - set(new_parts)
+    assert stale.startswith(f"{int(rec['chunk']):06d}-")
+    assert (folder / "notes.parquet").is_file()
 
 
 @pytest.fixture(scope="module")

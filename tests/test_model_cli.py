@@ -35,6 +35,7 @@ def test_train_writes_checkpoints_that_carry_their_config(trained):
     assert blob["model_config"]["name"] == "ost"
     assert blob["model_config"]["t_obs"] == T_OBS and blob["model_config"]["d_model"] == 16
     assert blob["data_config"]["protocol"] == "masked"
+    assert blob["data_config"]["truth"] == "auto"  # masked: the frames in the image
     rows = list(csv.DictReader(open(out / "log.csv")))
     assert [r["epoch"] for r in rows] == ["1"]
     assert float(rows[0]["train_windows_per_s"]) > 0
@@ -128,6 +129,10 @@ def test_bad_input_gets_one_sentence_and_exit_code_2(trained, tmp_path):
           "--out", tmp_path / "r", *SMALL], "holds model 'ost', not 'lstm'"),
         (["model.train", "--data", f"sim:{sim}", "--out", tmp_path / "r", "--t-obs", 40,
           "--t-pred", 40], "fewer than --t-obs + --t-pred"),
+        (["model.train", "--data", f"sim:{sim}", "--out", tmp_path / "r", "--truth", "box",
+          *SMALL], "unknown truth 'box'; use one of: auto, image, front"),
+        (["model.evaluate", "--ckpt", out / "best.pt", "--data", f"sim:{sim}", "--truth",
+          "box"], "unknown truth 'box'"),
     ]  # fmt: skip
     for args, msg in cases:
         proc = run_module(*args)

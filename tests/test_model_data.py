@@ -236,3 +236,58 @@ def test_bad_pickles_say_what_is_wrong(tmp_path):
         pickle.dump(([np.zeros((5, 4))], [np.zeros((5, 3))]), f)
     with pytest.raises(DataError, match=r"expected \[L, N, 4\]"):
         read_jrdb(tmp_path / "flat.pkl")
+
+
+def _with_target_points(w, points):
+    """``w`` with its first target's visual track set to ``points`` (frame -> (u, v) px) at
+    those frames, each present and in front of the camera."""
+    import dataclasses
+
+    outs = w.out_of_sight
+    c2, vv = outs.center2d.copy(), outs.visual_valid.copy()
+    for t, uv in points.items():
+        c2[t, 0], vv[t, 0] = uv, True
+    outs = dataclasses.replace(outs, center2d=c2, visual_valid=vv)
+    return dataclasses.replace(w, out_of_sight=outs)
+
+
+def test_masked_targets_are_scored_where_their_point_lies_in_the_image(index):
+    """Truth ``image`` (the masked default) keeps a target's frames whose point is inside the
+    W x H image, as a real annotation; ``front`` keeps every frame in front of the camera."""
+    w = index[0]
+    W, H = w.image_size
+    points = {
+        0: (W / 2, H / 2),  # inside
+        1: (W + 500.0, H / 2),  # beside the camera: right of the image
+        2: (-10.0, 5.0),  # just left of it
+        3: (W - 0.5, H - 0.5),  # the last pixel, inside
+        4: (100.0, H + 3000.0),  # below it
+    }
+    w = _with_target_points(w, points)
+    got = {
+        truth: window_item(w, truth=truth)["out_vis_ok"][0, :5].tolist()
+        for truth in ("auto", "image", "front")
+    }
+    assert got["image"] == [True, False, False, True, False]
+    assert got["auto"] == got["image"]  # a masked window
+    assert got["front"] == [True] * 5
+    import dataclasses
+
+    natural = dataclasses.replace(w, protocol="natural")  # targets out of view by definition
+    assert window_item(natural)["out_vis_ok"][0, :5].tolist() == [True] * 5
+    with pytest.raises(DataError, match="unknown truth 'box'"):
+        window_item(w, truth="box")
+
+
+def test_a_checkpoint_from_before_the_truth_setting_scores_every_frame_in_front(tmp_path):
+    from model import checkpoint
+    from model.baselines import build_model
+    from model.config import model_config
+
+    model = build_model(model_config("cv", t_obs=T_OBS, t_pred=T_PRED))
+    checkpoint.save(tmp_path / "a.pt", model, DataConfig(), epoch=1)
+    blob = checkpoint.read(tmp_path / "a.pt")
+    assert checkpoint.data_config(blob).truth == "auto"
+    del blob["data_config"]["truth"]
+    assert checkpoint.data_config(blob).truth == "front"
+    assert checkpoint.data_config(blob, truth="image").truth == "image"
