@@ -215,6 +215,30 @@ def steps_per_epoch(ds, batch_size: int, workers: int) -> int | None:
     return sum(-(-n // batch_size) for n in counts[rank * W : (rank + 1) * W])
 
 
+def rank0_first(open_fn, rank: int, world: int):
+    """``open_fn()`` on rank 0, then on the other ranks of ``world`` (rank 0 builds a missing
+    window index while they wait). Where rank 0 fails, every rank stops with its error in one
+    sentence, instead of waiting for torchrun to end them."""
+    if world == 1:
+        return open_fn()
+    err: Exception | None = None
+    if rank == 0:
+        try:
+            out = open_fn()
+        except Exception as exc:  # told to the other ranks, then raised here as it came
+            err = exc
+        box = [None if err is None else str(err)]
+        torch.distributed.broadcast_object_list(box, src=0)
+        if err is not None:
+            raise err
+        return out
+    box = [None]
+    torch.distributed.broadcast_object_list(box, src=0)
+    if box[0] is not None:
+        raise DataError(f"rank 0 could not open the data: {box[0]}")
+    return open_fn()
+
+
 @cli_errors
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
@@ -231,11 +255,11 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
     """Train as ``args`` say on this rank of ``world`` (rank 0 validates and writes)."""
     model, data_cfg, resumed = setup(args)
     model.to(device)
-    if world > 1 and rank > 0:  # rank 0 builds the window index (if it is not built yet)
-        torch.distributed.barrier()
-    train_ds, valid_ds = open_splits(args, data_cfg, world, progress=not args.quiet and rank == 0)
-    if world > 1 and rank == 0:
-        torch.distributed.barrier()
+    train_ds, valid_ds = rank0_first(
+        lambda: open_splits(args, data_cfg, world, progress=not args.quiet and rank == 0),
+        rank,
+        world,
+    )
     To = data_cfg.t_obs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

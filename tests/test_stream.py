@@ -8,6 +8,7 @@ from __future__ import annotations
 import collections
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -235,6 +236,31 @@ def test_torchrun_two_ranks_train_on_disjoint_shards(shards12, index, tmp_path):
     assert ev.returncode == 0, ev.stderr[-2000:]
     rows = json.loads((tmp_path / "ev" / "eval.json").read_text())["rows"]
     assert rows[0]["windows"] == len(index) and np.isfinite(rows[0]["SUM"])
+
+
+@pytest.mark.slow  # two torch processes: ~10 s idle
+def test_torchrun_ranks_all_stop_with_rank_0s_error_when_its_index_build_fails(shards12, tmp_path):
+    """Rank 0 builds the missing index and meets a corrupt shard: it says so in one sentence,
+    and rank 1, waiting for the index, stops with the same sentence (not at a barrier until
+    torchrun ends it)."""
+    root = tmp_path / "ds"
+    shutil.copytree(shards12, root, ignore=shutil.ignore_patterns("windows", "ix"))
+    rec = json.loads((root / "manifest.json").read_text())["shards"][3]["files"]["tracks"]
+    path = root / rec["path"]
+    path.write_bytes(path.read_bytes()[:-100])
+    torchrun = shutil.which("torchrun", path=str(Path(sys.executable).parent)) or "torchrun"
+    proc = run(
+        sys.executable, torchrun, "--standalone", "--nproc_per_node", 2,
+        "-m", "model.train", "--data", f"sim:{root}", "--out", tmp_path / "ddp",
+        "--index-dir", tmp_path / "ix", "--epochs", 1, *SMALL, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    # the two ranks write at once, so their lines may interleave: count the sentences
+    err = proc.stderr
+    own = re.findall(r"error: shard (\S+) does not match its checksum", err)
+    told = re.findall(r"error: rank 0 could not open the data: shard (\S+) does not match", err)
+    assert own == told == [str(path)], err[-3000:]
+    assert not (tmp_path / "ddp" / "last.pt").exists()
 
 
 def test_stream_training_is_seeded_and_refuses_real_pickles(shards12, tmp_path, capsys):
