@@ -4,7 +4,8 @@
     python -m model.evaluate --ckpt runs/ost/best.pt runs/kf/best.pt --data sim:data/sim --units ost
     python -m model.evaluate --ckpt runs/ost/best.pt --data vifi:vifi_data.pkl --noise-sweep
 
-The model and window settings come from each checkpoint (no model flags). Writes
+The model and window settings come from each checkpoint (no model flags); ``--truth image``
+or ``front`` scores a sim checkpoint's targets on other frames than it trained on. Writes
 ``OUT/eval.csv`` and ``OUT/eval.json`` (``--out``, default the first checkpoint's folder).
 
 ``--noise-sweep`` (the paper's robustness table, :mod:`model.noise_sweep`) scores every
