@@ -234,8 +234,8 @@ def find_parts(
     in ``parts``, else found (shard after shard, or in a pool of ``workers`` processes, each
     reading with its own :class:`Dataset`) and kept. So an interrupted build resumes, and a
     dataset that grew has only its new shards read. Once every shard has its part, parts of
-    shards rewritten since or gone from the dataset are deleted (:func:`prune_parts`). Files the workers checked against their
-    checksums count as checked in ``ds`` too."""
+    shards rewritten since or gone from the dataset are deleted (:func:`prune_parts`).
+    Files the workers checked against their checksums count as checked in ``ds`` too."""
     out: dict[int, pa.Table] = {}
     for k, rec in enumerate(ds.shards):
         table = load_part(part_path(parts, rec))
