@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from model.errors import DataError
+from simgen.camera import in_image
 from simgen.dataset.reader import Dataset
 from simgen.window_cut import Window
 from simgen.window_index import SplitConfig, WindowIndex
@@ -148,9 +149,7 @@ def window_item(w: Window, frame: str = "auto", truth: str = "auto") -> dict[str
     item["out_gps"], item["out_gps_ok"] = _fill(u["out_gps"], outs.gps_valid & outs.present)
     truth_ok = outs.visual_valid
     if resolve_truth(truth, w.protocol) == "image":
-        with np.errstate(invalid="ignore"):
-            inside = ((u["out_center2d"] >= 0) & (u["out_center2d"] < 1)).all(axis=-1)
-        truth_ok = truth_ok & inside
+        truth_ok = truth_ok & in_image(outs.center2d, *w.image_size)
     item["out_vis"], item["out_vis_ok"] = _fill(u["out_center2d"], truth_ok)
     item["out_pos"], item["out_pos_ok"] = _fill(u["out_pos"][..., :2], outs.present)
     for k in (*FLOAT_KEYS, *OK_KEYS):

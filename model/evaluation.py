@@ -12,7 +12,8 @@ MSE-D + MSE-P_win), beside the paper's numbers.
 within one image size of the image centre at every frame it is valid (``near_share`` of
 them): a simulated agent beside the camera, whose box is in view, has its ground reference
 point thousands of pixels off the image, and such targets carry much of every model's SUM;
-the real sets' annotated boxes lie inside the image.
+the real sets' annotated boxes lie inside the image. Masked targets are scored where they
+lie in the image by default (``model.data.TRUTHS``), and there ``SUM_near`` is the SUM.
 """
 
 from __future__ import annotations
