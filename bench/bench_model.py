@@ -36,6 +36,7 @@ from model.data import TRUTHS, Collate, open_data, resolve_truth  # noqa: E402
 from model.errors import DataError  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
 from model.train import main as train_main  # noqa: E402
+from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset  # noqa: E402
 
 # --quick: 240 training scenes for 10 epochs (the training steps of 80 scenes for 30, three
 # times the distinct windows) and 200 test scenes (~2,150 windows): on 30 test scenes (303
@@ -63,11 +64,13 @@ def generate(
     frames: int,
     window: tuple[int, int],
     sets: tuple[str, ...] = (),
+    preset: str = "urban",
 ) -> None:
     if (out / "manifest.json").is_file():
         return
     cmd = [sys.executable, "-m", "simgen.generate", "--n", str(n), "--seed", str(seed),
            "--out", str(out), "--workers", str(workers), "--frames", str(frames),
+           "--preset", preset,
            "--min-usable", "masked", "--t-obs", str(window[0]), "--t-pred", str(window[1]),
            "--quiet", *[a for kv in sets for a in ("--set", kv)]]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -98,6 +101,27 @@ def goals(sums: dict[str, float]) -> list[str]:
     if "ost-oracle" in sums:
         ok = sums["ost-oracle"] <= ost
         out.append(f"the oracle camera bounds OST from below: {'yes' if ok else 'no'}")
+    return out
+
+
+def scene_kind(preset: str, cameras: str) -> tuple[str, tuple[str, ...]]:
+    """(the tag of the datasets' and runs' names, the generator's ``--set`` overrides) for
+    scenes of simgen ``preset`` with ``cameras`` random or fixed. A fixed camera (``vifi``)
+    takes its pose per clip from the crossings' views, so it has no mount to jitter."""
+    moving = apply_preset(GeneratorConfig(), preset).camera.mode == "ego"
+    random_cams = cameras == "random" and moving
+    tag = ("-cam" if random_cams else "") + ("" if preset == "urban" else f"-{preset}")
+    return tag, RANDOM_CAMERAS if random_cams else ()
+
+
+def verdicts(rows: list[dict]) -> list[str]:
+    """The goal lines on the mean SUMs of ``rows`` (one per model), then on ``SUM_near`` where
+    some targets stray far from the image (else those lines would repeat the first)."""
+    out = goals({r["model"]: r["SUM"] for r in rows})
+    share = rows[0].get("near_share", float("nan")) if rows else float("nan")
+    if share < 1.0:
+        out.append(f"on the {100 * share:.1f} % of targets that stay near the image (SUM_near):")
+        out += [f"  {line}" for line in goals({r["model"]: r["SUM_near"] for r in rows})]
     return out
 
 
@@ -155,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         "--cameras", choices=("random", "fixed"), default="random",
         help="random: a camera mount drawn per clip (RANDOM_CAMERAS); fixed: one mount",
     )  # fmt: skip
+    p.add_argument(
+        "--preset", choices=sorted(SCENARIO_PRESETS), default="urban",
+        help="the scenes' simgen preset (vifi: fixed cameras at crossings, positions in the "
+        "world frame, as Vi-Fi's; urban: the ego car, positions in its frame)",
+    )  # fmt: skip
     p.add_argument("--seeds", type=int, default=1, help="training seeds per model (mean, spread)")
     p.add_argument(
         "--threads", type=int, default=1,
@@ -177,14 +206,14 @@ def main(argv: list[str] | None = None) -> int:
     base = QUICK if args.quick else FULL
     cfg = {k: getattr(args, k) if getattr(args, k) is not None else v for k, v in base.items()}
     frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
-    cams = "" if args.cameras == "fixed" else "-cam"
-    sets = RANDOM_CAMERAS if args.cameras == "random" else ()
+    cams, sets = scene_kind(args.preset, args.cameras)
     train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
     test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}"
     t = time.perf_counter()
     window = (cfg["t_obs"], cfg["t_pred"])
-    generate(train_ds, cfg["train_scenes"], args.train_seed, args.workers, frames, window, sets)
-    generate(test_ds, cfg["test_scenes"], args.test_seed, args.workers, frames, window, sets)
+    for ds, n, seed in ((train_ds, cfg["train_scenes"], args.train_seed),
+                        (test_ds, cfg["test_scenes"], args.test_seed)):  # fmt: skip
+        generate(ds, n, seed, args.workers, frames, window, sets, args.preset)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     # runs trained on the in-image truth (the default) live beside those trained before it
     truth_tag = "-img" if resolve_truth(args.truth, "masked") == "image" else ""
@@ -243,12 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         extra = [f"{r['SUM_min']:.0f}-{r['SUM_max']:.0f}"] if spread else []
         print(f"| {r['model']} | " + " | ".join([*(fmt(r[c]) for c in COLUMNS), *extra]) + " |")
-    for line in goals({r["model"]: r["SUM"] for r in rows}):
+    for line in verdicts(rows):
         print(line)
-    share = rows[0].get("near_share", float("nan"))
-    print(f"on the {100 * share:.1f} % of targets that stay near the image (SUM_near):")
-    for line in goals({r["model"]: r["SUM_near"] for r in rows}):
-        print(f"  {line}")
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "bench_model.json").write_text(

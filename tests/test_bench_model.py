@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from bench.bench_model import goals
+from bench.bench_model import RANDOM_CAMERAS, goals, scene_kind, verdicts
 
 
 def test_goal_lines_compare_mean_sums_as_the_issue_states():
@@ -24,6 +24,31 @@ def test_goal_lines_compare_mean_sums_as_the_issue_states():
         "the oracle camera bounds OST from below: yes",
     ]
     assert goals({"lstm": 1.0}) == []
+
+
+def test_near_image_goal_lines_only_where_some_targets_stray_from_the_image():
+    rows = [
+        {"model": "ost", "SUM": 70.0, "SUM_near": 50.0, "near_share": 0.9},
+        {"model": "kalman-transformer", "SUM": 100.0, "SUM_near": 80.0, "near_share": 0.9},
+    ]
+    assert verdicts(rows) == [
+        "OST SUM vs Kalman + Transformer: +30 % lower (goal >= 25 %)",
+        "on the 90.0 % of targets that stay near the image (SUM_near):",
+        "  OST SUM vs Kalman + Transformer: +38 % lower (goal >= 25 %)",
+    ]
+    for r in rows:  # every target near the image: SUM_near is the SUM, said once
+        r.update(SUM_near=r["SUM"], near_share=1.0)
+    assert verdicts(rows) == ["OST SUM vs Kalman + Transformer: +30 % lower (goal >= 25 %)"]
+
+
+def test_each_preset_and_camera_setting_gets_its_own_datasets_and_runs():
+    # the urban tags are those of the datasets and runs made before --preset existed
+    assert scene_kind("urban", "random") == ("-cam", RANDOM_CAMERAS)
+    assert scene_kind("urban", "fixed") == ("", ())
+    assert scene_kind("jrdb", "random") == ("-cam-jrdb", RANDOM_CAMERAS)
+    # fixed cameras at crossings: nothing to jitter, whatever --cameras says
+    assert scene_kind("vifi", "random") == ("-vifi", ())
+    assert scene_kind("vifi", "fixed") == ("-vifi", ())
 
 
 def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_asked_for(tmp_path):
