@@ -9,6 +9,7 @@ MSE-P (px^2), ADE, FDE (px), world-frame error (m) and training windows/s on thi
     python bench/bench_model.py --quick                  # under 15 minutes on 2 CPU cores
     python bench/bench_model.py --train-scenes 1000 --test-scenes 200 --epochs 20
     python bench/bench_model.py --quick --models ost kalman-transformer
+    python bench/bench_model.py --quick --preset vifi     # fixed cameras, as Vi-Fi's
 """
 
 from __future__ import annotations
@@ -65,12 +66,14 @@ def generate(
     window: tuple[int, int],
     sets: tuple[str, ...] = (),
     preset: str = "urban",
+    scenes_per_sim: int | None = None,
 ) -> None:
     if (out / "manifest.json").is_file():
         return
     cmd = [sys.executable, "-m", "simgen.generate", "--n", str(n), "--seed", str(seed),
            "--out", str(out), "--workers", str(workers), "--frames", str(frames),
            "--preset", preset,
+           *(["--scenes-per-sim", str(scenes_per_sim)] if scenes_per_sim else []),
            "--min-usable", "masked", "--t-obs", str(window[0]), "--t-pred", str(window[1]),
            "--quiet", *[a for kv in sets for a in ("--set", kv)]]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -104,13 +107,17 @@ def goals(sums: dict[str, float]) -> list[str]:
     return out
 
 
-def scene_kind(preset: str, cameras: str) -> tuple[str, tuple[str, ...]]:
+def scene_kind(
+    preset: str, cameras: str, scenes_per_sim: int | None = None
+) -> tuple[str, tuple[str, ...]]:
     """(the tag of the datasets' and runs' names, the generator's ``--set`` overrides) for
-    scenes of simgen ``preset`` with ``cameras`` random or fixed. A fixed camera (``vifi``)
-    takes its pose per clip from the crossings' views, so it has no mount to jitter."""
+    scenes of simgen ``preset`` with ``cameras`` random or fixed, ``scenes_per_sim`` (None:
+    simgen's default). A fixed camera (``vifi``) takes its pose per clip from the views of
+    its simulation's crossing, so it has no mount to jitter."""
     moving = apply_preset(GeneratorConfig(), preset).camera.mode == "ego"
     random_cams = cameras == "random" and moving
     tag = ("-cam" if random_cams else "") + ("" if preset == "urban" else f"-{preset}")
+    tag += f"-sps{scenes_per_sim}" if scenes_per_sim else ""
     return tag, RANDOM_CAMERAS if random_cams else ()
 
 
@@ -184,6 +191,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the scenes' simgen preset (vifi: fixed cameras at crossings, positions in the "
         "world frame, as Vi-Fi's; urban: the ego car, positions in its frame)",
     )  # fmt: skip
+    p.add_argument(
+        "--scenes-per-sim", type=int, default=None,
+        help="scenes cut from one simulation (simgen's default: 100); a fixed camera watches "
+        "one crossing per simulation, so fewer give the sets more crossings",
+    )  # fmt: skip
     p.add_argument("--seeds", type=int, default=1, help="training seeds per model (mean, spread)")
     p.add_argument(
         "--threads", type=int, default=1,
@@ -206,14 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     base = QUICK if args.quick else FULL
     cfg = {k: getattr(args, k) if getattr(args, k) is not None else v for k, v in base.items()}
     frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
-    cams, sets = scene_kind(args.preset, args.cameras)
+    cams, sets = scene_kind(args.preset, args.cameras, args.scenes_per_sim)
     train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
     test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}"
     t = time.perf_counter()
     window = (cfg["t_obs"], cfg["t_pred"])
     for ds, n, seed in ((train_ds, cfg["train_scenes"], args.train_seed),
                         (test_ds, cfg["test_scenes"], args.test_seed)):  # fmt: skip
-        generate(ds, n, seed, args.workers, frames, window, sets, args.preset)
+        generate(ds, n, seed, args.workers, frames, window, sets, args.preset, args.scenes_per_sim)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     # runs trained on the in-image truth (the default) live beside those trained before it
     truth_tag = "-img" if resolve_truth(args.truth, "masked") == "image" else ""

@@ -49,6 +49,8 @@ def test_each_preset_and_camera_setting_gets_its_own_datasets_and_runs():
     # fixed cameras at crossings: nothing to jitter, whatever --cameras says
     assert scene_kind("vifi", "random") == ("-vifi", ())
     assert scene_kind("vifi", "fixed") == ("-vifi", ())
+    assert scene_kind("vifi", "random", 20) == ("-vifi-sps20", ())
+    assert scene_kind("urban", "fixed", 50) == ("-sps50", ())
 
 
 def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_asked_for(tmp_path):
