@@ -207,6 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the targets' truth frames trained on and scored (model.train --truth; auto: "
         "image, where the target's point lies in the image)",
     )  # fmt: skip
+    p.add_argument(
+        "--rotate", action="store_true",
+        help="train with model.train --rotate (each window's positions turned by a random "
+        "angle); such runs are kept apart (-rot)",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
@@ -234,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for seed in range(args.seeds):
             tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}{truth_tag}"
+            tag += "-rot" if args.rotate else ""
             run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()
             done = reusable(run, name, cfg, args.truth)
@@ -242,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
                 "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),
                 "--t-pred", str(cfg["t_pred"]), "--batch-size", str(args.batch_size),
                 "--stride", "10", "--quiet", "--device", "cpu", "--seed", str(seed),
-                "--truth", args.truth,
+                "--truth", args.truth, *(["--rotate"] if args.rotate else []),
             ])  # fmt: skip
             if code:
                 return code

@@ -35,6 +35,7 @@ import torch
 from tqdm import tqdm
 
 from model import checkpoint
+from model.augment import random_rotation
 from model.baselines import build_model
 from model.config import MODELS, model_config, parse_sets
 from model.data import Collate, DataConfig, open_data
@@ -91,6 +92,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE",
         help="override a model config field, e.g. --set vpp_reach=1.0 (repeatable)",
+    )  # fmt: skip
+    p.add_argument(
+        "--rotate", action="store_true",
+        help="turn each training window's positions about its origin by a random angle, its "
+        "homography with them, so the world axes tell nothing of the camera (model.augment; "
+        "for world-frame windows: fixed cameras, Vi-Fi)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -307,6 +314,8 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
             if world > 1:  # what this rank read (OUT/stream/rank-R.json)
                 keys.update(map(tuple, b.key.tolist()))
             b = b.to(device)
+            if args.rotate:
+                b = random_rotation(b)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
                 parts = losses(net(b), b, world=model.cfg.world_loss, huber=model.cfg.huber)
             if opt is not None:
