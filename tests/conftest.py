@@ -1,4 +1,5 @@
-"""Shared fixtures: a tiny generated dataset and helpers to run and compare generator runs.
+"""Shared fixtures: a tiny generated dataset and helpers to run and compare generator runs;
+the model tests' small dataset (``sim``) and its masked window index (``index``).
 
 ``tiny_dataset`` is made once per session; treat it as read-only (copy it with
 ``shutil.copytree`` before changing anything in it).
@@ -182,3 +183,19 @@ def tiny_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
 def tiny_dataset(tiny_run) -> Path:
     """A 4-scene dataset (2 chunks of 2 scenes, 30 frames); read-only, copy it to change it."""
     return tiny_run[0]
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory) -> Path:
+    """The model tests' small dataset (``test_model_support.sim_dataset``); read-only."""
+    from test_model_support import sim_dataset
+
+    return sim_dataset(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def index(sim, tmp_path_factory):
+    """``sim``'s masked window index (``test_model_support.masked_index``)."""
+    from test_model_support import masked_index
+
+    return masked_index(sim, tmp_path_factory.mktemp("ix"))

@@ -9,28 +9,13 @@ import math
 import numpy as np
 import pytest
 import torch
-from test_model_support import T_OBS, T_PRED, sim_dataset
+from test_model_support import T_OBS, T_PRED
 
 from model import checkpoint
 from model.augment import random_rotation, rotate_batch
 from model.data import Collate, window_item
 from model.layers import project
 from model.train import main as train_main
-from simgen.window_index import SplitConfig, WindowIndex
-from simgen.windows import WindowConfig
-
-
-@pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    return sim_dataset(tmp_path_factory.getbasetemp())
-
-
-@pytest.fixture(scope="module")
-def index(sim, tmp_path_factory):
-    cfg = WindowConfig(t_obs=T_OBS, t_pred=T_PRED, stride=5)
-    return WindowIndex(
-        sim, "masked", cfg, split=SplitConfig(), index_dir=tmp_path_factory.mktemp("ix")
-    )
 
 
 def pixel_error(b) -> torch.Tensor:

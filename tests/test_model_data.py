@@ -9,27 +9,14 @@ import pickle
 import numpy as np
 import pytest
 import torch
-from test_model_support import T_OBS, T_PRED, sim_dataset
+from test_model_support import T_OBS, T_PRED
 
 from model.data import Collate, DataConfig, open_data, window_item
 from model.errors import DataError
 from model.layers import project
 from model.real import RealWindows, read_jrdb, read_vifi
-from simgen.window_index import SplitConfig, WindowIndex
+from simgen.window_index import WindowIndex
 from simgen.windows import WindowConfig
-
-
-@pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    return sim_dataset(tmp_path_factory.getbasetemp())
-
-
-@pytest.fixture(scope="module")
-def index(sim, tmp_path_factory):
-    cfg = WindowConfig(t_obs=T_OBS, t_pred=T_PRED, stride=5)
-    return WindowIndex(
-        sim, "masked", cfg, split=SplitConfig(), index_dir=tmp_path_factory.mktemp("ix")
-    )
 
 
 def test_items_invert_to_the_windows_pixels_and_metres(index):

@@ -6,18 +6,12 @@ from __future__ import annotations
 import pickle
 
 import numpy as np
-import pytest
 import torch
-from test_model_support import T_OBS, T_PRED, run_module, sim_dataset
+from test_model_support import T_OBS, T_PRED, run_module
 
 from model.real import read_jrdb, read_vifi
 from simgen.window_index import WindowIndex
 from simgen.windows import WindowConfig
-
-
-@pytest.fixture(scope="module")
-def sim(tmp_path_factory):
-    return sim_dataset(tmp_path_factory.getbasetemp())
 
 
 def export(sim, tmp_path, fmt, agents):

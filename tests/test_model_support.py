@@ -33,6 +33,15 @@ def sim_dataset(base: Path) -> Path:
     return out
 
 
+def masked_index(sim: Path, index_dir: Path):
+    """The masked window index of :func:`sim_dataset`'s dataset, windows every 5 frames."""
+    from simgen.window_index import SplitConfig, WindowIndex
+    from simgen.windows import WindowConfig
+
+    cfg = WindowConfig(t_obs=T_OBS, t_pred=T_PRED, stride=5)
+    return WindowIndex(sim, "masked", cfg, split=SplitConfig(), index_dir=index_dir)
+
+
 def run_module(module: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", module, *map(str, args)],
