@@ -145,16 +145,19 @@ def unused_fields(cfg: ModelConfig) -> tuple[str, ...]:
     return ()
 
 
-def reusable(run: Path, name: str, cfg: dict, truth: str = "auto") -> bool:
+def reusable(run: Path, name: str, cfg: dict, truth: str = "auto", rotate: bool = False) -> bool:
     """Whether ``run`` holds a finished training of ``name``: the epochs asked for, the
     model config this code builds by that name (a run from before a default changed is not
     reused; one from before a field was added, with that field's default, is) and targets
-    trained on the same truth frames (``truth``, for the masked windows this bench cuts)."""
+    trained on the same truth frames (``truth``, for the masked windows this bench cuts) and
+    with ``model.train --rotate`` or without it as ``rotate`` says."""
     if not (run / "last.pt").is_file():
         return False
     blob = checkpoint.read(run / "last.pt")
     trained = checkpoint.data_config(blob)
     if resolve_truth(trained.truth, trained.protocol) != resolve_truth(truth, trained.protocol):
+        return False
+    if bool(blob.get("rotate", False)) != rotate:
         return False
     want = model_config(name, t_obs=cfg["t_obs"], t_pred=cfg["t_pred"])
     try:  # fields added since take their defaults
@@ -242,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
             tag += "-rot" if args.rotate else ""
             run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()
-            done = reusable(run, name, cfg, args.truth)
+            done = reusable(run, name, cfg, args.truth, args.rotate)
             code = 0 if done else train_main([
                 "--data", f"sim:{train_ds}", "--model", name, "--out", str(run),
                 "--epochs", str(cfg["epochs"]), "--t-obs", str(cfg["t_obs"]),

@@ -373,6 +373,7 @@ def finish_epoch(
     extra = {
         "optimizer": opt.state_dict() if opt is not None else None,
         "epoch": epoch, "step": step, "rng": torch.get_rng_state(), "history": history,
+        "rotate": bool(args.rotate),
     }  # fmt: skip
     valid_loss = scores["loss"] if np.isfinite(scores["loss"]) else row["train_loss"]
     if valid_loss <= best:

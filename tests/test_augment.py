@@ -102,8 +102,19 @@ def test_train_with_rotate_is_reproducible_and_differs_from_without(sim, tmp_pat
                 "--t-obs", str(T_OBS), "--t-pred", str(T_PRED), "--stride", "5",
                 "--frame", "world", "--quiet", "--device", "cpu", "--max-steps", "3", *extra]  # fmt: skip
         assert train_main(args) == 0
-        return checkpoint.read(out / "last.pt")["state_dict"]
+        return checkpoint.read(out / "last.pt")
 
     a, b, plain = run("a", "--rotate"), run("b", "--rotate"), run("plain")
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert any(not torch.equal(a[k], plain[k]) for k in a)
+    assert a["rotate"] is True and plain["rotate"] is False  # the checkpoint says how
+    sa, sb, sp = a["state_dict"], b["state_dict"], plain["state_dict"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert any(not torch.equal(sa[k], sp[k]) for k in sa)
+    # bench_model reuses a run only when it was trained with the --rotate asked for
+    from bench.bench_model import reusable
+
+    cfg = {"t_obs": T_OBS, "t_pred": T_PRED, "epochs": 1}
+    assert reusable(tmp_path / "a", "ost", cfg, rotate=True)
+    assert not reusable(tmp_path / "a", "ost", cfg, rotate=False)
+    assert reusable(tmp_path / "plain", "ost", cfg) and not reusable(
+        tmp_path / "plain", "ost", cfg, rotate=True
+    )
