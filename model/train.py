@@ -161,12 +161,14 @@ def read_log(out: Path, rank: int, world: int, epoch: int, ds, keys: set) -> Non
 
 
 def setup(args: argparse.Namespace):
-    """(model, data config, resumed checkpoint or None)."""
+    """(model, data config, resumed checkpoint or None). A resumed run keeps its checkpoint's
+    data config and ``--rotate``, whatever the flags say."""
     out = Path(args.out)
     resumed = checkpoint.read(out / "last.pt") if args.resume else None
     if resumed is not None:
         model = checkpoint.load_model(resumed, expect=args.model)
         data_cfg = checkpoint.data_config(resumed, spec=args.data)
+        args.rotate = bool(resumed.get("rotate", args.rotate))
         return model, data_cfg, resumed
     if args.init is not None:
         blob = checkpoint.read(args.init)

@@ -118,3 +118,13 @@ def test_train_with_rotate_is_reproducible_and_differs_from_without(sim, tmp_pat
     assert reusable(tmp_path / "plain", "ost", cfg) and not reusable(
         tmp_path / "plain", "ost", cfg, rotate=True
     )
+
+
+def test_a_resumed_run_keeps_its_rotate(sim, tmp_path):
+    out = tmp_path / "run"
+    base = ["--data", f"sim:{sim}", "--model", "gru", "--out", str(out), "--t-obs", str(T_OBS),
+            "--t-pred", str(T_PRED), "--stride", "5", "--quiet", "--device", "cpu"]  # fmt: skip
+    assert train_main([*base, "--epochs", "1", "--max-steps", "2", "--rotate"]) == 0
+    assert train_main([*base, "--epochs", "2", "--resume"]) == 0  # no --rotate this time
+    blob = checkpoint.read(out / "last.pt")
+    assert blob["epoch"] == 2 and blob["rotate"] is True
