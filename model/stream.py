@@ -85,9 +85,10 @@ class StreamWindows(torch.utils.data.IterableDataset):
     """The windows of ``index`` (a :class:`WindowIndex` or one split of it) as a stream of
     items (:func:`model.data.window_item`, positions in sensor frame ``frame``, truth frames
     ``truth``); see the module docstring. ``rank``/``world_size`` override
-    :func:`dist_info` (e.g. 0 of 1 for a validation set read whole on one rank). After a pass in this process, ``peak_held`` is
-    the most windows held at once (buffer plus the one being placed), ``peak_buffer_bytes``
-    their largest size in bytes and ``peak_cache_bytes`` the reader cache's largest size."""
+    :func:`dist_info` (e.g. 0 of 1 for a validation set read whole on one rank). After a
+    pass in this process, ``peak_held`` is the most windows held at once (buffer plus the
+    one being placed), ``peak_buffer_bytes`` their largest size in bytes and
+    ``peak_cache_bytes`` the reader cache's largest size."""
 
     def __init__(
         self,
