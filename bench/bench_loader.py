@@ -6,9 +6,11 @@ Generates (or reuses, under ``--root``) two datasets of ``--scenes`` and ``--fac
 as many scenes (each generated, not copied), builds their window index, then in a fresh
 subprocess per dataset and loader iterates ``--epochs`` epochs of train windows through a
 ``DataLoader`` (batch 32, no workers) and prints the peak resident memory (``ru_maxrss``),
-the resident memory before the first batch (imports, index) and windows/s per epoch. The
-streamed loader's peak should stay flat as the dataset grows; the in-memory one keeps every
-item and the scenes' columns (its reader's cache, up to 1 GiB).
+the resident memory before the first batch (imports, index), the bytes of the window
+index's arrays and windows/s per epoch. The streamed loader's peak should stay flat as the
+dataset grows, and its index holds per scene only a count and sums (simgen.index_reader),
+plus the row groups being read; the in-memory one keeps every item, every window's index
+entry and the scenes' columns (its reader's cache, up to 1 GiB).
 """
 
 from __future__ import annotations
@@ -39,15 +41,16 @@ def child(args: argparse.Namespace) -> int:
     import torch
 
     from model.data import Collate, DataConfig, open_data
-    from model.stream import StreamConfig, StreamWindows
+    from model.stream import StreamConfig, StreamWindows, open_stream
 
     torch.set_num_threads(1)
     cfg = DataConfig(spec=f"sim:{args.child}", t_obs=args.t_obs, t_pred=args.t_pred,
                      stride=args.stride)  # fmt: skip
-    ds = open_data(cfg, "train")
-    if args.loader == "stream":
+    if args.loader == "stream":  # as model.train --stream on: the index read per scene
         sc = StreamConfig(buffer=args.buffer, cache_bytes=args.cache_mib << 20, seed=0)
-        ds = StreamWindows(ds.index, sc, rank=0, world_size=1)
+        ds = open_stream(cfg, "train", sc, rank=0, world_size=1)
+    else:
+        ds = open_data(cfg, "train")
     before = rss_mib()
     rates, n = [], 0
     for epoch in range(args.epochs):
@@ -63,11 +66,10 @@ def child(args: argparse.Namespace) -> int:
             n += b.size
         rates.append(n / (time.perf_counter() - t))
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    held = (
-        {"buffer": ds.peak_buffer_bytes, "cache": ds.peak_cache_bytes}
-        if args.loader == "stream"
-        else {}
-    )
+    held = {"index": ds.index.nbytes}  # the window index's arrays (stream: after the pass)
+    if args.loader == "stream":
+        held.update(buffer=ds.peak_buffer_bytes, cache=ds.peak_cache_bytes,
+                    index_rows=ds.index.peak_rows)  # fmt: skip
     print(json.dumps({"windows": n, "rates": rates, "before": before, "peak": peak, **held}))
     return 0
 
@@ -135,14 +137,15 @@ def main(argv: list[str] | None = None) -> int:
             r = json.loads(proc.stdout.strip().splitlines()[-1])
             rows.append((n, loader, n_train, r))
     print(f"{'scenes':>6} {'loader':>7} {'windows':>8} {'RSS before':>11} {'peak RSS':>9} "
-          f"{'growth':>7}  windows/s per epoch")  # fmt: skip
+          f"{'growth':>7} {'index':>9}  windows/s per epoch")  # fmt: skip
     for n, loader, n_train, r in rows:
         rates = ", ".join(f"{x:.0f}" for x in r["rates"])
         held = ""
         if loader == "stream":
-            held = f"  (held: buffer {r['buffer'] / 2**20:.1f} MiB, cache {r['cache'] / 2**20:.1f} MiB)"
+            held = (f"  (held: buffer {r['buffer'] / 2**20:.1f} MiB, cache "
+                    f"{r['cache'] / 2**20:.1f} MiB; index rows at once {r['index_rows']})")  # fmt: skip
         print(f"{n:>6} {loader:>7} {n_train:>8} {r['before']:>8.0f} MiB {r['peak']:>5.0f} MiB "
-              f"{r['peak'] - r['before']:>4.0f} MiB  {rates}{held}")  # fmt: skip
+              f"{r['peak'] - r['before']:>4.0f} MiB {r['index'] / 1024:>6.0f} kB  {rates}{held}")  # fmt: skip
     for loader in ("stream", "memory"):
         a, b = (r for n, ld, _, r in rows if ld == loader)
         growth = (b["peak"] - b["before"]) / max(a["peak"] - a["before"], 1e-9)

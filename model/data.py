@@ -35,6 +35,7 @@ import torch
 from model.errors import DataError
 from simgen.camera import in_image
 from simgen.dataset.reader import Dataset
+from simgen.index_reader import IndexReader
 from simgen.window_cut import Window
 from simgen.window_index import SplitConfig, WindowIndex
 from simgen.windows import WindowConfig
@@ -305,6 +306,46 @@ def parse_spec(spec: str) -> tuple[str, Path]:
     return kind, Path(path)
 
 
+def sim_index(
+    cfg: DataConfig, draw: int = 0, progress: bool = False, reader: bool = False
+) -> WindowIndex | IndexReader:
+    """The window index of sim dataset ``cfg.spec`` (every split; masked draw ``draw``),
+    built if missing: held whole (a :class:`WindowIndex`), or with ``reader`` per scene and
+    read a row group at a time (an :class:`IndexReader`, for streaming)."""
+    kind, path = parse_spec(cfg.spec)
+    if kind != "sim":
+        raise DataError(f"{cfg.spec} is a {kind} pickle, not a sim dataset with a window index")
+    if cfg.frame not in FRAMES:
+        raise DataError(f"unknown sensor frame {cfg.frame!r}; use one of: {', '.join(FRAMES)}")
+    resolve_truth(cfg.truth, cfg.protocol)
+    if not (path / "manifest.json").is_file():
+        raise DataError(f"no simgen dataset at {path} (no manifest.json)")
+    wc = WindowConfig(t_obs=cfg.t_obs, t_pred=cfg.t_pred, stride=cfg.stride)
+    ds = Dataset(path)
+    frames = ds.config.frames
+    if frames < wc.length:
+        raise DataError(
+            f"{path} has scenes of {frames} frames, fewer than --t-obs + --t-pred = "
+            f"{cfg.t_obs} + {cfg.t_pred}; pass shorter windows or generate longer scenes"
+        )
+    opener = IndexReader.open if reader else WindowIndex
+    index = opener(
+        ds,
+        protocol=cfg.protocol,
+        config=wc,
+        seed=cfg.index_seed + draw,
+        split=SplitConfig(seed=cfg.split_seed),
+        index_dir=cfg.index_dir,
+        progress=progress,
+    )
+    if len(index) == 0:
+        raise DataError(
+            f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
+            "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
+        )
+    return index
+
+
 def open_data(cfg: DataConfig, split: str, progress: bool = False) -> torch.utils.data.Dataset:
     """The items of one split (train, valid or test; ``all`` for every window, e.g. of a
     test set generated on its own) of ``cfg.spec``; every window is in one split only (sim:
@@ -317,35 +358,12 @@ def open_data(cfg: DataConfig, split: str, progress: bool = False) -> torch.util
         raise DataError(f"unknown sensor frame {cfg.frame!r}; use one of: {', '.join(FRAMES)}")
     resolve_truth(cfg.truth, cfg.protocol)
     if kind == "sim":
-        if not (path / "manifest.json").is_file():
-            raise DataError(f"no simgen dataset at {path} (no manifest.json)")
-        wc = WindowConfig(t_obs=cfg.t_obs, t_pred=cfg.t_pred, stride=cfg.stride)
-        ds = Dataset(path)
-        frames = ds.config.frames
-        if frames < wc.length:
-            raise DataError(
-                f"{path} has scenes of {frames} frames, fewer than --t-obs + --t-pred = "
-                f"{cfg.t_obs} + {cfg.t_pred}; pass shorter windows or generate longer scenes"
-            )
         if cfg.masked_draws < 1:
             raise DataError(f"masked_draws must be 1 or more, got {cfg.masked_draws}")
         draws = cfg.masked_draws if (split == "train" and cfg.protocol == "masked") else 1
         parts = []
         for j in range(draws):
-            index = WindowIndex(
-                ds,
-                protocol=cfg.protocol,
-                config=wc,
-                seed=cfg.index_seed + j,
-                split=SplitConfig(seed=cfg.split_seed),
-                index_dir=cfg.index_dir,
-                progress=progress,
-            )
-            if len(index) == 0:
-                raise DataError(
-                    f"{path} has no usable {cfg.protocol} window of {cfg.t_obs} + {cfg.t_pred} "
-                    "frames; generate longer scenes or pass a shorter --t-obs/--t-pred"
-                )
+            index = sim_index(cfg, draw=j, progress=progress)
             parts.append(
                 SimWindows(
                     index if split == "all" else index.split(split),

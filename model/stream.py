@@ -35,12 +35,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.compute as pc
 import torch
 
-from model.data import DataConfig, SimWindows, open_data, parse_spec, window_item
+from model.data import SPLITS, DataConfig, parse_spec, sim_index, window_item
 from model.errors import DataError
 from simgen.dataset.reader import Dataset
+from simgen.index_reader import IndexReader
 from simgen.window_index import WindowIndex
 
 UNITS = ("auto", "shard", "scene")
@@ -82,17 +82,17 @@ class StreamConfig:
 
 
 class StreamWindows(torch.utils.data.IterableDataset):
-    """The windows of ``index`` (a :class:`WindowIndex` or one split of it) as a stream of
-    items (:func:`model.data.window_item`, positions in sensor frame ``frame``, truth frames
-    ``truth``); see the module docstring. ``rank``/``world_size`` override
-    :func:`dist_info` (e.g. 0 of 1 for a validation set read whole on one rank). After a
-    pass in this process, ``peak_held`` is the most windows held at once (buffer plus the
-    one being placed), ``peak_buffer_bytes`` their largest size in bytes and
-    ``peak_cache_bytes`` the reader cache's largest size."""
+    """The windows of ``index`` (a :class:`WindowIndex`, an :class:`IndexReader`, or one
+    split of either) as a stream of items (:func:`model.data.window_item`, positions in
+    sensor frame ``frame``, truth frames ``truth``); see the module docstring.
+    ``rank``/``world_size`` override :func:`dist_info` (e.g. 0 of 1 for a validation set
+    read whole on one rank). After a pass in this process, ``peak_held`` is the most windows
+    held at once (buffer plus the one being placed), ``peak_buffer_bytes`` their largest
+    size in bytes and ``peak_cache_bytes`` the reader cache's largest size."""
 
     def __init__(
         self,
-        index: WindowIndex,
+        index: WindowIndex | IndexReader,
         cfg: StreamConfig | None = None,
         frame: str = "auto",
         rank: int | None = None,
@@ -108,8 +108,7 @@ class StreamWindows(torch.utils.data.IterableDataset):
         )
         self.index._last = None
         self._rank, self._world = rank, world_size
-        scenes = index.scene_ids()
-        self.scene_windows = {int(s): len(index.scene_range(int(s))) for s in scenes}
+        self.scene_windows = index.scene_counts()
         # shard chunk -> its scenes with windows here, in id order
         self.shards: dict[int, list[int]] = {}
         for rec in index.dataset.shards:
@@ -237,19 +236,27 @@ def _nbytes(item: dict[str, np.ndarray]) -> int:
 
 
 def open_stream(
-    cfg: DataConfig, split: str, stream: StreamConfig | None = None, **kw: Any
+    cfg: DataConfig,
+    split: str,
+    stream: StreamConfig | None = None,
+    progress: bool = False,
+    **kw: Any,
 ) -> StreamWindows:
     """The windows of ``split`` of a sim dataset ``cfg.spec`` as a :class:`StreamWindows`
-    (``kw``: its ``rank``/``world_size``). Real pickles (vifi, jrdb) load whole: not here."""
+    (``kw``: its ``rank``/``world_size``), over an :class:`IndexReader` of its window index
+    (built first if missing, with a bar if ``progress``). Real pickles (vifi, jrdb) load
+    whole: not here."""
     kind, _ = parse_spec(cfg.spec)
     if kind != "sim":
         raise DataError(
             f"--stream reads sim datasets only; {cfg.spec} is a {kind} pickle, read whole "
             "(pass --stream off)"
         )
-    ds = open_data(cfg, split)
-    assert isinstance(ds, SimWindows)
-    return StreamWindows(ds.index, stream, frame=cfg.frame, truth=cfg.truth, **kw)
+    if split not in SPLITS:
+        raise DataError(f"unknown split {split!r}; use one of: {', '.join(SPLITS)}")
+    index = sim_index(cfg, progress=progress, reader=True)
+    index = index if split == "all" else index.split(split)
+    return StreamWindows(index, stream, frame=cfg.frame, truth=cfg.truth, **kw)
 
 
 def available_bytes() -> int:
@@ -263,19 +270,17 @@ def available_bytes() -> int:
     return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
 
 
-def in_memory_bytes(index: WindowIndex, world_size: int = 1) -> int:
+def in_memory_bytes(index: WindowIndex | IndexReader, world_size: int = 1) -> int:
     """Estimated bytes one rank's in-memory loader holds for ``index`` (its windows' items,
     a ``1/world_size`` share, plus the reader's cache of their scenes' columns, at most
     1 GiB): items of ``A`` in-sight and ``O`` out-of-sight agents over ``L`` frames take
     about ``L * (18 A + 27 O) + 40 L`` bytes; a track row's window columns about 220
     (measured: 166 MiB estimated, 158 MiB held for bench_loader's 128 scenes)."""
     L = index.config.length
-    lengths = [
-        pc.list_value_length(index.table[c]).to_numpy() for c in ("in_sight", "out_of_sight")
-    ]
-    per = L * (18 * np.maximum(lengths[0], 1) + 27 * np.maximum(lengths[1], 1)) + 40 * L
-    items = int(per.mean() * len(index)) if len(per) else 0
-    mine = set(int(s) for s in index.scene_ids())
+    stats = index.scene_stats()
+    total = 18 * stats["in_sight"].sum() + 27 * stats["out_of_sight"].sum() + 40 * len(index)
+    items = int(L * total)
+    mine = set(stats["scene_id"].tolist())
     track_rows = sum(
         rec["files"]["tracks"]["rows"] * len(mine & set(rec["scene_ids"])) / len(rec["scene_ids"])
         for rec in index.dataset.shards

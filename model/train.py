@@ -38,7 +38,7 @@ from model import checkpoint
 from model.augment import random_rotation
 from model.baselines import build_model
 from model.config import MODELS, model_config, parse_sets
-from model.data import Collate, DataConfig, open_data
+from model.data import Collate, DataConfig, open_data, parse_spec
 from model.errors import DataError
 from model.evaluation import evaluate
 from model.objective import losses
@@ -197,19 +197,27 @@ def open_splits(args, data_cfg: DataConfig, world: int, progress: bool = False):
     """(train, valid) datasets: streamed (:mod:`model.stream`) or in memory, as ``--stream``
     says; a streamed valid set is read whole, in order, by the one rank that validates."""
     said = None if args.stream == "auto" else want_stream(args.stream, data_cfg, None, world)
-    train_ds = open_data(data_cfg, "train", progress)
-    if len(train_ds) == 0:
-        raise DataError(f"{args.data} has no training windows")
-    stream = want_stream("auto", data_cfg, train_ds, world) if said is None else said
+    cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
+    draws = data_cfg.masked_draws > 1 and data_cfg.protocol == "masked"  # not streamed
+    streamable = parse_spec(data_cfg.spec)[0] == "sim" and not draws
+    # A stream's index is read per scene (simgen.index_reader): its whole index is never
+    # held, and the auto choice is made from the same per-scene counts.
+    train = None
+    if streamable and said is not False:
+        train = open_stream(data_cfg, "train", cfg, progress)
+    stream = want_stream("auto", data_cfg, train, world) if said is None else said
     if not stream:
+        train_ds = open_data(data_cfg, "train", progress)
+        if len(train_ds) == 0:
+            raise DataError(f"{args.data} has no training windows")
         return train_ds, open_data(data_cfg, "valid")
-    if data_cfg.masked_draws > 1 and data_cfg.protocol == "masked":
+    if draws:
         raise DataError(
             f"--masked-draws {data_cfg.masked_draws} is not streamed (it reads the windows once "
             "per draw); pass --stream off, or --masked-draws 1"
         )
-    cfg = StreamConfig(buffer=args.buffer, seed=args.seed)
-    train = StreamWindows(train_ds.index, cfg, frame=data_cfg.frame, truth=data_cfg.truth)
+    if len(train) == 0:
+        raise DataError(f"{args.data} has no training windows")
     plain = dataclasses.replace(cfg, shuffle=False, even=False)
     return train, open_stream(data_cfg, "valid", plain, rank=0, world_size=1)
 

@@ -47,6 +47,8 @@ FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 1
 _VISUAL = slice(5, 11)
 _FLAGS = ("visible", "in_front", "gps_valid")
 _TRACK_COLUMNS = (*_FLOATS, *_FLAGS)  # what a window is cut from (the reader adds the keys)
+# Rows a row group of a stored index: what an IndexReader reads at once (about 3 MB).
+ROW_GROUP = 1 << 14
 
 
 @dataclass(frozen=True)
@@ -169,14 +171,20 @@ class WindowIndex:
             )
             try:
                 folder.mkdir(parents=True, exist_ok=True)
-                atomic_write(self.path, lambda tmp: pq.write_table(table, tmp))
+                atomic_write(
+                    self.path, lambda tmp: pq.write_table(table, tmp, row_group_size=ROW_GROUP)
+                )
             except OSError as exc:
                 raise SimgenError(
                     f"cannot write the window index to {folder} ({exc.strerror}); "
                     "pass index_dir= a writable folder"
                 ) from None
-        # The table is not kept (``table`` reads the file again): what is used of it is held
-        # as the numpy arrays below, about 70 B a window against 190 B with the table.
+        self._hold(table)
+
+    def _hold(self, table: pa.Table) -> None:
+        """Keep what is used of ``table`` (index rows) as the numpy arrays below, about 70 B
+        a window against 190 B with the table, which is not kept (``table`` reads the file
+        again)."""
         self._last = None  # the SceneWindows last read
         self._rows = np.arange(table.num_rows)
         self._scene = table["scene_id"].to_numpy()
@@ -190,8 +198,27 @@ class WindowIndex:
             [table[c].to_numpy() for c in ("dropped_in_sight", "dropped_out_of_sight")], axis=1
         )
 
+    @classmethod
+    def over_rows(cls, like: Any, table: pa.Table) -> WindowIndex:
+        """An index of ``table``'s rows only (some row groups of a stored index, see
+        :class:`simgen.index_reader.IndexReader`), with the dataset and settings of ``like``
+        (an index or a reader of the same file)."""
+        index = object.__new__(cls)
+        for name in ("dataset", "protocol", "seed", "config", "split_config", "path"):
+            setattr(index, name, getattr(like, name))
+        index.built = False
+        index._hold(table)
+        return index
+
     def __len__(self) -> int:
         return len(self._rows)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays this index (or split) holds: every window's entry."""
+        arrays = (self._rows, self._scene, self._t0, self._split, self._dropped)
+        lists = (self._in.offsets, self._in.values, self._out.offsets, self._out.values)
+        return sum(a.nbytes for a in (*arrays, *lists))
 
     @property
     def table(self) -> pa.Table:
@@ -229,6 +256,23 @@ class WindowIndex:
         """The windows of scene ``scene_id`` (``scene_range``), cut when read from grids of
         the scene built once: the same windows as ``index[k]``, cheaper read in a row."""
         return SceneWindows(self, scene_id)
+
+    def scene_stats(self) -> dict[str, np.ndarray]:
+        """Per scene with windows in this index (or split), in id order: ``scene_id``,
+        ``windows`` and, summed over its windows, ``in_sight`` and ``out_of_sight`` (each
+        window's listed agents, at least 1: what a loader's memory estimate counts)."""
+        rows = self._rows
+        sids, start, n = np.unique(self._scene[rows], return_index=True, return_counts=True)
+        out = {"scene_id": sids, "windows": n}
+        for name, lists in (("in_sight", self._in), ("out_of_sight", self._out)):
+            listed = np.maximum(lists.offsets[rows + 1] - lists.offsets[rows], 1)
+            out[name] = np.add.reduceat(listed, start) if len(rows) else listed
+        return out
+
+    def scene_counts(self) -> dict[int, int]:
+        """Scene id -> its windows in this index (or split), for the scenes that have any."""
+        stats = self.scene_stats()
+        return dict(zip(stats["scene_id"].tolist(), stats["windows"].tolist(), strict=True))
 
     def counts(self) -> dict[str, Any]:
         """Windows and scenes per split, and agents dropped beyond the slots."""
