@@ -121,6 +121,12 @@ def scene_kind(
     return tag, RANDOM_CAMERAS if random_cams else ()
 
 
+def set_tag(sets: list[str] | None) -> str:
+    """The tag a test set generated with extra ``--set GROUP.FIELD=VALUE`` overrides gets
+    in its name (``--test-set``), so that it is kept apart from the plain one."""
+    return "".join(f"-{kv.replace('=', '-')}" for kv in sets or [])
+
+
 def verdicts(rows: list[dict]) -> list[str]:
     """The goal lines on the mean SUMs of ``rows`` (one per model), then on ``SUM_near`` where
     some targets stray far from the image (else those lines would repeat the first)."""
@@ -215,6 +221,11 @@ def main(argv: list[str] | None = None) -> int:
         help="train with model.train --rotate (each window's positions turned by a random "
         "angle); such runs are kept apart (-rot)",
     )  # fmt: skip
+    p.add_argument(
+        "--test-set", action="append", default=None, metavar="GROUP.FIELD=VALUE",
+        help="a simgen --set override for the test set only (repeatable), e.g. "
+        "map.kind=spider: cameras facing ways the training grid's never do",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
@@ -228,12 +239,15 @@ def main(argv: list[str] | None = None) -> int:
     frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
     cams, sets = scene_kind(args.preset, args.cameras, args.scenes_per_sim)
     train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
-    test_ds = args.work / f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}"
+    test_ds = args.work / (
+        f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}{set_tag(args.test_set)}"
+    )
     t = time.perf_counter()
     window = (cfg["t_obs"], cfg["t_pred"])
-    for ds, n, seed in ((train_ds, cfg["train_scenes"], args.train_seed),
-                        (test_ds, cfg["test_scenes"], args.test_seed)):  # fmt: skip
-        generate(ds, n, seed, args.workers, frames, window, sets, args.preset, args.scenes_per_sim)
+    test_sets = (*sets, *(args.test_set or []))
+    for ds, n, seed, extra in ((train_ds, cfg["train_scenes"], args.train_seed, sets),
+                               (test_ds, cfg["test_scenes"], args.test_seed, test_sets)):  # fmt: skip
+        generate(ds, n, seed, args.workers, frames, window, extra, args.preset, args.scenes_per_sim)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     # runs trained on the in-image truth (the default) live beside those trained before it
     truth_tag = "-img" if resolve_truth(args.truth, "masked") == "image" else ""

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from bench.bench_model import RANDOM_CAMERAS, goals, scene_kind, verdicts
+import bench.bench_model as bm
+from bench.bench_model import RANDOM_CAMERAS, goals, scene_kind, set_tag, verdicts
 
 
 def test_goal_lines_compare_mean_sums_as_the_issue_states():
@@ -51,6 +52,20 @@ def test_each_preset_and_camera_setting_gets_its_own_datasets_and_runs():
     assert scene_kind("vifi", "fixed") == ("-vifi", ())
     assert scene_kind("vifi", "random", 20) == ("-vifi-sps20", ())
     assert scene_kind("urban", "fixed", 50) == ("-sps50", ())
+
+
+def test_test_set_overrides_reach_the_test_set_only_and_name_it_apart(tmp_path, monkeypatch):
+    made = []
+    monkeypatch.setattr(bm, "generate", lambda out, n, seed, *a: made.append((out.name, seed, a)))
+    monkeypatch.setattr(bm, "train_main", lambda argv: 7)  # stop at the first training
+    argv = ["--quick", "--preset", "vifi", "--models", "ost", "--work", str(tmp_path),
+            "--test-set", "map.kind=spider", "--test-set", "map.size=5"]  # fmt: skip
+    assert bm.main(argv) == 7
+    (train, s0, a0), (test, s1, a1) = made
+    assert a0[3] == () and a1[3] == ("map.kind=spider", "map.size=5")
+    assert (s0, s1) == (0, 1) and train.startswith("train-s0") and "spider" not in train
+    assert test.endswith("-vifi-map.kind-spider-map.size-5") and test.startswith("test-s1")
+    assert set_tag(None) == "" and set_tag(["a.b=1"]) == "-a.b-1"
 
 
 def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_asked_for(tmp_path):
