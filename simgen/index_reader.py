@@ -143,6 +143,10 @@ class IndexReader:
         held += self._group_lo.nbytes + self._group_hi.nbytes
         return held + (self._last[1].nbytes if self._last is not None else 0)
 
+    def __getstate__(self) -> dict:
+        """Pickled without the open file and the groups read (spawned DataLoader workers)."""
+        return {**self.__dict__, "_file": None, "_last": None}
+
     def __copy__(self) -> IndexReader:
         new = object.__new__(IndexReader)
         new.__dict__.update(self.__dict__)
