@@ -47,8 +47,8 @@ FLOAT_FIELDS = {"pos": (0, 3), "gps": (3, 5), "center2d": (5, 7), "box2d": (7, 1
 _VISUAL = slice(5, 11)
 _FLAGS = ("visible", "in_front", "gps_valid")
 _TRACK_COLUMNS = (*_FLOATS, *_FLAGS)  # what a window is cut from (the reader adds the keys)
-# Rows a row group of a stored index: what an IndexReader reads at once (about 3 MB).
-ROW_GROUP = 1 << 14
+# Rows a row group of a stored index: what an IndexReader reads at once (~0.3 MB held).
+ROW_GROUP = 1 << 12
 
 
 @dataclass(frozen=True)
