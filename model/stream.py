@@ -5,7 +5,9 @@ simgen window index. It reads the dataset one *unit* at a time (a shard; or one 
 each scene having its own Parquet row group) through a :class:`~simgen.dataset.Dataset`
 with a small byte-bounded cache, cuts each scene's windows once, and mixes them in a seeded
 shuffle buffer of ``buffer`` windows. What it holds is bounded by the buffer, the cache and
-one scene's columns, not by the dataset.
+one scene's columns, not by the dataset; over an :class:`~simgen.index_reader.IndexReader`
+(what :func:`open_stream` opens) the window index adds only a count and two sums a scene
+and the row groups being read, not every window's entry.
 
 Each epoch (:meth:`StreamWindows.set_epoch`) the units are permuted by ``(seed, epoch)`` and
 dealt to *consumers*: every DDP rank (``torch.distributed`` when initialised, else the
@@ -20,7 +22,7 @@ order.
 
 Example::
 
-    ds = StreamWindows(WindowIndex("data/sim").split("train"), StreamConfig(buffer=512))
+    ds = StreamWindows(IndexReader.open("data/sim").split("train"), StreamConfig(buffer=512))
     ds.set_epoch(0)
     loader = torch.utils.data.DataLoader(ds, batch_size=32, collate_fn=Collate(100))
 """

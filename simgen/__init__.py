@@ -25,6 +25,7 @@ _PUBLIC = {
     "Window": "simgen.window_cut",
     "WindowConfig": "simgen.windows",
     "WindowIndex": "simgen.window_index",
+    "IndexReader": "simgen.index_reader",
 }
 
 __all__ = ["__version__", *_PUBLIC]
