@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
 from simgen.index_build import META, SPLITS
-from simgen.window_index import SceneWindows, SplitConfig, WindowIndex, index_key
+from simgen.window_index import SceneWindows, SplitConfig, WindowIndex, index_path
 from simgen.windows import WindowConfig
 
 _SCAN = ("scene_id", "split", "in_sight", "out_of_sight")  # what the per-scene scan reads
@@ -106,9 +106,7 @@ class IndexReader:
         dataset = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
         config = (config or WindowConfig()).validate()
         split = (split or SplitConfig()).validate()
-        key = index_key(dataset, protocol, config, int(seed), split)
-        folder = Path(index_dir) if index_dir is not None else dataset.root / "windows"
-        path = folder / f"{protocol}-{key}.parquet"
+        path, key = index_path(dataset, protocol, config, int(seed), split, index_dir)
         built = stored_key(path) != key
         if built:  # held only while it is written
             WindowIndex(

@@ -93,6 +93,21 @@ def index_key(ds: Dataset, protocol: str, cfg: WindowConfig, seed: int, split: S
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def index_path(
+    ds: Dataset,
+    protocol: str,
+    cfg: WindowConfig,
+    seed: int,
+    split: SplitConfig,
+    index_dir: str | os.PathLike | None = None,
+) -> tuple[Path, str]:
+    """(the index file of these settings, its key): ``<protocol>-<key>.parquet`` in
+    ``index_dir``, by default ``DATASET/windows``."""
+    key = index_key(ds, protocol, cfg, seed, split)
+    folder = Path(index_dir) if index_dir is not None else ds.root / "windows"
+    return folder / f"{protocol}-{key}.parquet", key
+
+
 def _load_table(path: Path, key: str) -> pa.Table | None:
     """The stored index at ``path`` if it is readable and made for ``key``, else None."""
     if not path.is_file():
@@ -149,9 +164,10 @@ class WindowIndex:
         self.protocol, self.seed = protocol, int(seed)
         self.config = (config or WindowConfig()).validate()
         self.split_config = (split or SplitConfig()).validate()
-        key = index_key(self.dataset, protocol, self.config, self.seed, self.split_config)
-        folder = Path(index_dir) if index_dir is not None else self.dataset.root / "windows"
-        self.path = folder / f"{protocol}-{key}.parquet"
+        self.path, key = index_path(
+            self.dataset, protocol, self.config, self.seed, self.split_config, index_dir
+        )
+        folder = self.path.parent
         table = None if rebuild else _load_table(self.path, key)
         self.built = table is None  # True when this call built the index (not reused)
         if table is None:
