@@ -190,6 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=None, help="epochs per model")
     p.add_argument("--t-obs", type=int, default=None, help="observed frames")
     p.add_argument("--t-pred", type=int, default=None, help="predicted frames")
+    p.add_argument(
+        "--frames", type=int, default=None,
+        help="frames a scene (default: 3 windows' worth); e.g. --t-obs 30 --t-pred 30 "
+        "--frames 600 cuts short windows from the full bench's scenes",
+    )  # fmt: skip
     p.add_argument("--batch-size", type=int, default=32, help="windows per step")
     p.add_argument(
         "--cameras", choices=("random", "fixed"), default="random",
@@ -236,7 +241,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     base = QUICK if args.quick else FULL
     cfg = {k: getattr(args, k) if getattr(args, k) is not None else v for k, v in base.items()}
-    frames = 3 * (cfg["t_obs"] + cfg["t_pred"])
+    frames = args.frames or 3 * (cfg["t_obs"] + cfg["t_pred"])
+    if frames < cfg["t_obs"] + cfg["t_pred"]:
+        print(f"error: --frames {frames} is shorter than one window "
+              f"({cfg['t_obs']} + {cfg['t_pred']})", file=sys.stderr)  # fmt: skip
+        return 2
+    # runs on scenes of another length than the window's default are kept apart
+    frames_tag = f"-f{frames}" if args.frames else ""
     cams, sets = scene_kind(args.preset, args.cameras, args.scenes_per_sim)
     train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
     test_ds = args.work / (
@@ -256,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for seed in range(args.seeds):
             tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}{truth_tag}"
+            tag += frames_tag
             tag += "-rot" if args.rotate else ""
             run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()

@@ -68,6 +68,22 @@ def test_test_set_overrides_reach_the_test_set_only_and_name_it_apart(tmp_path, 
     assert set_tag(None) == "" and set_tag(["a.b=1"]) == "-a.b-1"
 
 
+def test_frames_picks_the_scenes_and_keeps_the_runs_apart(tmp_path, monkeypatch):
+    made, trained = [], []
+    monkeypatch.setattr(bm, "generate", lambda out, n, seed, *a: made.append((out.name, a[1])))
+    monkeypatch.setattr(bm, "train_main", lambda argv: trained.append(argv) or 7)
+    common = ["--quick", "--models", "ost", "--work", str(tmp_path), "--t-obs", "30"]
+    assert bm.main([*common, "--t-pred", "30", "--frames", "600"]) == 7
+    assert made == [("train-s0-n240-f600-cam", 600), ("test-s1-n200-f600-cam", 600)]
+    run = trained[0][trained[0].index("--out") + 1]
+    assert run.endswith("ost-30-10-n240-cam-img-f600-seed0")
+    made.clear(), trained.clear()
+    assert bm.main([*common, "--t-pred", "30"]) == 7  # the default: 3 windows' worth
+    assert made[0] == ("train-s0-n240-f180-cam", 180)
+    assert trained[0][trained[0].index("--out") + 1].endswith("ost-30-10-n240-cam-img-seed0")
+    assert bm.main([*common, "--t-pred", "30", "--frames", "50"]) == 2  # shorter than a window
+
+
 def test_a_finished_run_is_reused_only_with_the_epochs_and_the_model_config_asked_for(tmp_path):
     from bench.bench_model import reusable
     from model import checkpoint
