@@ -55,7 +55,8 @@ class IndexReader:
     ``scene_ids()``, ``scene_stats()`` and ``scene_counts()`` as
     :class:`~simgen.window_index.WindowIndex` gives them, and ``scene_windows(scene_id)``
     the scene's windows (the same as the index's). ``peak_rows`` is the most index rows held
-    at once, ``built`` whether :meth:`open` built the index. Open one with :meth:`open`, which builds the index if it is missing.
+    at once, ``built`` whether :meth:`open` built the index. Open one with :meth:`open`,
+    which builds the index if it is missing.
     """
 
     def __init__(
