@@ -30,7 +30,7 @@ class ModelConfig:
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
-    opd_prior: str = "hold"  # OST: what the decoder corrects: hold the last point, cv, or mean
+    opd_prior: str = "hold"  # OST: what the decoder corrects: hold, cv, mean or linear (learned)
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's;
     # the OST models of MODELS set SIM_SUPERVISION's; it counts nothing on real data)

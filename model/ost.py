@@ -118,7 +118,8 @@ def extrapolate(v: torch.Tensor, length: int, prior: str, last: int = 10) -> tor
     """``v`` (B, O, T_obs, 2) followed by ``length - T_obs`` frames that hold its last point
     (``hold``), continue its mean velocity over the last ``last`` frames (``cv``), or hold
     its mean over the observed frames (``mean``: the end of a denoised track is its noisiest
-    part, the mean its steadiest)."""
+    part, the mean its steadiest). (``linear``, a learned map along time, is the model's own
+    :func:`hold_map`.)"""
     To = v.shape[2]
     steps = torch.arange(1, length - To + 1, device=v.device, dtype=v.dtype)[None, None, :, None]
     if prior == "mean":
@@ -129,8 +130,20 @@ def extrapolate(v: torch.Tensor, length: int, prior: str, last: int = 10) -> tor
     elif prior in ("cv", "hold"):
         vel = torch.zeros_like(v[:, :, -1:])
     else:
-        raise ValueError(f"opd_prior must be hold, cv or mean, got {prior!r}")
+        raise ValueError(f"opd_prior must be hold, cv, mean or linear, got {prior!r}")
     return torch.cat([v, v[:, :, -1:] + steps * vel], 2)
+
+
+def hold_map(t_obs: int, length: int) -> nn.Linear:
+    """A learned linear map along time, ``t_obs`` frames -> ``length`` (the same for each
+    coordinate), starting as "the observed frames, then hold the last one"."""
+    lin = nn.Linear(t_obs, length)
+    with torch.no_grad():
+        lin.weight.zero_()
+        lin.weight[:t_obs, :].copy_(torch.eye(t_obs))
+        lin.weight[t_obs:, t_obs - 1] = 1.0
+        lin.bias.zero_()
+    return lin
 
 
 REACH_MIN, MARGIN_MIN = 0.05, 0.02  # units
@@ -184,13 +197,10 @@ class OSTModel(nn.Module):
             self.opd = Seq2Seq(
                 "transformer", c_in, 2, To, L, d, cfg.layers, cfg.heads, cfg.dropout, zero_out=True
             )
+            # opd_prior="linear": the decoder corrects a learned map along time
+            self.opd_base = hold_map(To, L) if cfg.opd_prior == "linear" else None
         else:
-            self.opd = nn.Linear(To, L)  # along time, per coordinate; starts as "hold last"
-            with torch.no_grad():
-                self.opd.weight.zero_()
-                self.opd.weight[:To, :].copy_(torch.eye(To))
-                self.opd.weight[To:, To - 1] = 1.0
-                self.opd.bias.zero_()
+            self.opd = hold_map(To, L)  # the ablation: a linear map along time
 
     def squash(self) -> dict[str, torch.Tensor]:
         """The VPP's learned image range: ``centre``, ``reach`` and ``margin`` per axis."""
@@ -235,7 +245,10 @@ class OSTModel(nn.Module):
             if self.opd_pairs is not None:
                 ctx = self.opd_pairs(*b.in_pairs())
                 x = torch.cat([x, ctx.unsqueeze(1).expand(B, O, To, -1)], -1)
-            base = extrapolate(v, L, self.cfg.opd_prior)
+            if self.opd_base is not None:
+                base = self.opd_base(v.transpose(-1, -2)).transpose(-1, -2)
+            else:
+                base = extrapolate(v, L, self.cfg.opd_prior)
             full = base + self.opd(x.flatten(0, 1)).unflatten(0, (B, O))
         else:
             full = self.opd(v.transpose(-1, -2)).transpose(-1, -2)

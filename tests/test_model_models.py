@@ -240,8 +240,25 @@ def test_the_decoders_priors_hold_continue_or_average_the_observed_track_by_hand
     mean = extrapolate(v, 5, "mean")  # the observed frames' mean (2, 2)
     assert torch.allclose(mean[0, 0, 3:], torch.tensor([[2.0, 2.0], [2.0, 2.0]]))
     assert all(torch.equal(x[:, :, :3], v) for x in (hold, cv, mean))
-    with pytest.raises(ValueError, match="hold, cv or mean"):
+    with pytest.raises(ValueError, match="hold, cv, mean or linear"):
         extrapolate(v, 5, "last")
+
+
+def test_the_linear_prior_starts_as_hold_and_learns_its_map_along_time():
+    from model.ost import hold_map
+
+    lin = hold_map(3, 5)  # worked by hand: frames 0-2 kept, frames 3-4 = frame 2
+    x = torch.tensor([[0.0, 2.0, 4.0], [0.0, 1.0, 5.0]])  # (coordinates, T_obs)
+    assert torch.equal(lin(x), torch.tensor([[0.0, 2.0, 4.0, 4.0, 4.0], [0.0, 1.0, 5.0, 5.0, 5.0]]))
+    torch.manual_seed(0)
+    model = build_model(model_config("ost", opd_prior="linear", **TINY))
+    b = hand_batch()
+    out = model(b)  # the decoder's residual starts at zero: the future holds the last point
+    torch.testing.assert_close(out.full[:, :, TINY["t_obs"] :], out.denoised[:, :, -1:].expand_as(
+        out.full[:, :, TINY["t_obs"] :]))  # fmt: skip
+    losses(out, b)["loss"].backward()
+    assert float(model.opd_base.weight.grad.abs().sum()) > 0  # the map itself is learned
+    assert build_model(model_config("ost", **TINY)).opd_base is None  # hold: nothing learned
 
 
 def test_the_huber_loss_is_l2_below_its_threshold_and_linear_past_it_by_hand():
