@@ -27,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from simgen.dataset import Dataset  # noqa: E402
+from simgen.index_reader import IndexReader  # noqa: E402
 from simgen.window_index import WindowIndex  # noqa: E402
 from simgen.windows import WindowConfig  # noqa: E402
 
@@ -122,6 +123,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"WindowIndex load (stored file): {time.perf_counter() - t:.3f} s")
         held = index_bytes(root, args.protocol, cfg, tmp)
         print(f"WindowIndex in memory: {held:.0f} B a window (resident, 10 copies, fresh process)")
+        whole = WindowIndex(root, args.protocol, cfg, index_dir=tmp)
+        reader = IndexReader.open(root, args.protocol, cfg, index_dir=tmp)
+        scenes = len(reader.scene_ids())
+        print(f"arrays held: WindowIndex {whole.nbytes} B ({whole.nbytes / max(len(whole), 1):.1f} "
+              f"B a window), IndexReader {reader.nbytes} B ({reader.nbytes / max(scenes, 1):.1f} "
+              f"B a scene)")  # fmt: skip
+        for sid in reader.scene_ids().tolist():
+            reader.scene_windows(sid)
+        print(f"IndexReader reading every scene in order: at most {reader.peak_rows} index rows "
+              f"at once, {reader.nbytes} B held at the end")  # fmt: skip
         index = WindowIndex(Dataset(root, cache_bytes=cache), args.protocol, cfg, index_dir=tmp)
         m = min(args.windows, len(index))
         # Fully shuffled: any window after any other. Scene-grouped: scenes in a random
