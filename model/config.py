@@ -30,7 +30,8 @@ class ModelConfig:
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
-    opd_prior: str = "hold"  # OST: what the decoder corrects: hold, cv, mean or linear (learned)
+    opd_prior: str = "hold"  # OST: what the decoder corrects: hold, cv, mean, linear (learned,
+    # in pixels) or world (learned, in metres, then projected by the VPP)
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's;
     # the OST models of MODELS set SIM_SUPERVISION's; it counts nothing on real data)
@@ -45,6 +46,20 @@ class ModelConfig:
     dlt_normalise: bool = True  # the pairs' homography on Hartley-normalised points
     kalman_q: float = 1e-4  # kalman-seq, cv: process noise (unit^2 / frame^3)
     kalman_r: float = 1e-3  # measurement noise (unit^2); 0.05 unit = 2.5 m at 50 m a unit
+
+    def __post_init__(self) -> None:
+        for name, allowed in CHOICES.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise DataError(
+                    f"model field {name}={value!r} is not one of {', '.join(allowed)}; "
+                    f"pick one with --set {name}=VALUE"
+                )
+        if self.opd_prior == "world" and not self.vpp:
+            raise DataError(
+                "opd_prior=world projects the extrapolated positions through the VPP, which "
+                "this model (vpp=False) has not; use another opd_prior"
+            )
 
     @property
     def length(self) -> int:
@@ -64,6 +79,14 @@ class ModelConfig:
             raise DataError(f"the checkpoint's model config has unknown fields {unknown}")
         return cls(**d)
 
+
+# the values a string field may take
+CHOICES: dict[str, tuple[str, ...]] = {
+    "arch": ("ost", "seq", "kalman-seq", "cv"),
+    "seq": ("transformer", "rnn", "lstm", "gru"),
+    "opd_prior": ("hold", "cv", "mean", "linear", "world"),
+    "camera": ("learned", "oracle"),
+}
 
 # fields whose default changed after checkpoints were written without them: the value
 # those checkpoints were trained with

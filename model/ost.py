@@ -19,7 +19,10 @@ For each out-of-sight agent ``A_o`` of a window, from its noisy sensor track ``S
    target and frame by the SDE), since the projection of a position known to a few metres
    is not the mean-square best image point of a target near the camera.
 4. **Out-of-Sight Prediction Decoder** (OPD, §4.6): ``D_pred(V)``, a transformer from the
-   projected observed frames to the whole window's visual trajectory (MSE-P on the future).
+   projected observed frames to the whole window's visual trajectory (MSE-P on the future),
+   as a residual on a prior (``opd_prior``): the last point held, or (``world``) the
+   denoised track continued in metres by a learned map along time and projected through the
+   last observed frame's ``M``, so the future bends with the camera's perspective.
 
 Losses (:func:`model.objective.losses`): ``L_denoise`` on ``V`` against the hidden visual
 truth over the observed frames, ``L_pred`` over the window; on sim, the named OST models
@@ -130,7 +133,7 @@ def extrapolate(v: torch.Tensor, length: int, prior: str, last: int = 10) -> tor
     elif prior in ("cv", "hold"):
         vel = torch.zeros_like(v[:, :, -1:])
     else:
-        raise ValueError(f"opd_prior must be hold, cv, mean or linear, got {prior!r}")
+        raise ValueError(f"opd_prior must be hold, cv or mean here, got {prior!r}")
     return torch.cat([v, v[:, :, -1:] + steps * vel], 2)
 
 
@@ -147,6 +150,9 @@ def hold_map(t_obs: int, length: int) -> nn.Linear:
 
 
 REACH_MIN, MARGIN_MIN = 0.05, 0.02  # units
+# opd_prior="world": how fast the VPP's spread about a continued position grows at first
+# (units a frame, 0.05 m at 50 m a unit: 5 m after 10 s at 10 Hz; learned)
+GROWTH = 1e-3
 
 
 def _softplus_inv(y: float) -> float:
@@ -197,8 +203,11 @@ class OSTModel(nn.Module):
             self.opd = Seq2Seq(
                 "transformer", c_in, 2, To, L, d, cfg.layers, cfg.heads, cfg.dropout, zero_out=True
             )
-            # opd_prior="linear": the decoder corrects a learned map along time
-            self.opd_base = hold_map(To, L) if cfg.opd_prior == "linear" else None
+            # opd_prior="linear" | "world": the decoder corrects a learned map along time,
+            # of the projected points (linear) or of the denoised positions (world)
+            self.opd_base = hold_map(To, L) if cfg.opd_prior in ("linear", "world") else None
+            if cfg.opd_prior == "world" and self.eps is not None:
+                self._growth = nn.Parameter(torch.tensor(_softplus_inv(GROWTH)))
         else:
             self.opd = hold_map(To, L)  # the ablation: a linear map along time
 
@@ -218,6 +227,29 @@ class OSTModel(nn.Module):
         if self.mpe is None:
             return normalise_h(self.fixed_m).expand(b.size, To, 3, 3)
         return self.mpe(*b.in_pairs())
+
+    def project_future(
+        self, M: torch.Tensor, s_hat: torch.Tensor, log_f: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``opd_prior="world"``: the denoised track ``s_hat`` (B, O, T_obs, 2) continued
+        over the future frames by the learned map along time (on its offsets from the last
+        observed position, so the map cannot depend on where the window lies), projected
+        through ``M`` (B, O, 3, 3), the last observed frame's camera -> (B, O, T_pred, 2).
+        With ``vpp_samples`` the projection is the expected one, about a spread that grows
+        from the last observed frame's by a learned rate a frame (in quadrature)."""
+        To = s_hat.shape[2]
+        last = s_hat[:, :, -1:]
+        rel = self.opd_base((s_hat - last).transpose(-1, -2)).transpose(-1, -2)
+        s_fut = last + rel[:, :, To:]
+        Mf = M.unsqueeze(2).expand(*s_fut.shape[:-1], 3, 3)
+        if self.eps is None:
+            return project(Mf, s_fut, **self.squash())
+        sigma = nn.functional.softplus(self._sigma)
+        sigma = sigma * log_f[:, :, -1:].exp() if log_f is not None else sigma.expand_as(last)
+        k = torch.arange(1, s_fut.shape[2] + 1, device=s_hat.device, dtype=s_hat.dtype)
+        grow = nn.functional.softplus(self._growth) * k[:, None]  # (T_pred, 1)
+        sigma = (sigma.square() + grow.square()).sqrt()
+        return expected_projection(Mf, s_fut, sigma, self.eps, **self.squash())
 
     def forward(self, b: Batch) -> Output:
         To, L = b.t_obs, self.cfg.length
@@ -245,7 +277,9 @@ class OSTModel(nn.Module):
             if self.opd_pairs is not None:
                 ctx = self.opd_pairs(*b.in_pairs())
                 x = torch.cat([x, ctx.unsqueeze(1).expand(B, O, To, -1)], -1)
-            if self.opd_base is not None:
+            if self.cfg.opd_prior == "world":
+                base = torch.cat([v, self.project_future(M[:, :, -1], s_hat, log_f)], 2)
+            elif self.opd_base is not None:
                 base = self.opd_base(v.transpose(-1, -2)).transpose(-1, -2)
             else:
                 base = extrapolate(v, L, self.cfg.opd_prior)

@@ -240,7 +240,7 @@ def test_the_decoders_priors_hold_continue_or_average_the_observed_track_by_hand
     mean = extrapolate(v, 5, "mean")  # the observed frames' mean (2, 2)
     assert torch.allclose(mean[0, 0, 3:], torch.tensor([[2.0, 2.0], [2.0, 2.0]]))
     assert all(torch.equal(x[:, :, :3], v) for x in (hold, cv, mean))
-    with pytest.raises(ValueError, match="hold, cv, mean or linear"):
+    with pytest.raises(ValueError, match="hold, cv or mean"):
         extrapolate(v, 5, "last")
 
 
@@ -259,6 +259,47 @@ def test_the_linear_prior_starts_as_hold_and_learns_its_map_along_time():
     losses(out, b)["loss"].backward()
     assert float(model.opd_base.weight.grad.abs().sum()) > 0  # the map itself is learned
     assert build_model(model_config("ost", **TINY)).opd_base is None  # hold: nothing learned
+
+
+def test_the_world_prior_continues_the_positions_in_metres_and_projects_them_by_hand():
+    # A perspective camera: a walker at constant velocity on the ground moves along a
+    # curve in the image, which no map along time of the pixels continues exactly.
+    H = np.array([[0.4, 0.1, 0.5], [-0.05, 0.3, 0.6], [0.3, -0.4, 1.0]])
+    b = hand_batch(noise=0.0, H=H)
+    To, Tp = TINY["t_obs"], TINY["t_pred"]
+    torch.manual_seed(0)
+    cfg = model_config("ost-oracle", opd_prior="world", vpp_samples=0, vpp_reach=50.0, **TINY)
+    model = build_model(cfg).eval()
+    ok = b.out_agent
+    with torch.no_grad():
+        held = model(b).full[:, :, To:]  # at the start: the last position, held, projected
+        torch.testing.assert_close(held[ok], b.out_vis[:, :, To - 1 : To].expand_as(held)[ok])
+        # the map set to constant velocity in metres: frame To-1+k = last - k * (x_{To-2} - last)
+        w = model.opd_base.weight
+        for k in range(1, Tp + 1):
+            w[To - 1 + k].zero_()
+            w[To - 1 + k, To - 2] = -float(k)
+        fut = model(b).full[:, :, To:]
+    # the hand batch's own projection of its constant-velocity tracks (numpy, in the helper)
+    torch.testing.assert_close(fut[ok], b.out_vis[:, :, To:][ok], atol=1e-5, rtol=1e-5)
+    # continuing the pixels at constant velocity instead misses the curve
+    v = b.out_vis[:, :, :To]
+    k = torch.arange(1, Tp + 1, dtype=v.dtype)[None, None, :, None]
+    cv_px = v[:, :, -1:] + k * (v[:, :, -1:] - v[:, :, -2:-1])
+    assert float((cv_px - b.out_vis[:, :, To:])[ok].abs().max()) > 50 * 1e-5
+    # with the expected projection, the spread's growth is learned
+    model = build_model(model_config("ost", opd_prior="world", **TINY))
+    losses(model(b), b)["loss"].backward()
+    assert float(model._growth.grad.abs()) > 0 and float(model.opd_base.weight.grad.abs().sum()) > 0
+
+
+def test_a_bad_decoder_prior_is_one_sentence():
+    from model.errors import DataError
+
+    with pytest.raises(DataError, match="opd_prior='last' is not one of hold, cv, mean"):
+        model_config("ost", opd_prior="last")
+    with pytest.raises(DataError, match=r"opd_prior=world projects .* \(vpp=False\)"):
+        model_config("ost-no-vpp", opd_prior="world")
 
 
 def test_the_huber_loss_is_l2_below_its_threshold_and_linear_past_it_by_hand():
