@@ -139,16 +139,19 @@ def verdicts(rows: list[dict]) -> list[str]:
 
 
 # fields a model never reads (the DLT's: the sequence baselines', and OST's without its MPE
-# or with the true camera): a run that differs only there is reused
+# or with the true camera; the decoder's prior: every model's but OST's with its OPD): a run
+# that differs only there is reused
 DLT_FIELDS = ("dlt_window", "dlt_normalise")
+OPD_FIELDS = ("opd_prior",)
 
 
 def unused_fields(cfg: ModelConfig) -> tuple[str, ...]:
     if cfg.arch in ("seq", "kalman-seq"):
-        return DLT_FIELDS
-    if cfg.arch == "ost" and (not cfg.mpe or cfg.camera == "oracle"):
-        return DLT_FIELDS
-    return ()
+        return DLT_FIELDS + OPD_FIELDS
+    if cfg.arch != "ost":
+        return OPD_FIELDS
+    dlt = DLT_FIELDS if not cfg.mpe or cfg.camera == "oracle" else ()
+    return dlt + (() if cfg.opd else OPD_FIELDS)
 
 
 def reusable(run: Path, name: str, cfg: dict, truth: str = "auto", rotate: bool = False) -> bool:

@@ -30,8 +30,9 @@ class ModelConfig:
     vpp: bool = True  # Vision-Positioning Projection (False: an MLP maps positions to pixels)
     opd: bool = True  # Out-of-Sight Prediction Decoder (False: a linear map along time)
     opd_context: bool = True  # OST: the decoder also reads the in-sight pairs' encoding
-    opd_prior: str = "hold"  # OST: what the decoder corrects: hold, cv, mean, linear (learned,
-    # in pixels) or world (learned, in metres, then projected by the VPP)
+    opd_prior: str = "world"  # OST: what the decoder corrects: world (the denoised track
+    # continued in metres by a learned map, projected by the VPP), hold, cv, mean or linear
+    # (a learned map along time of the projected points)
     camera: str = "learned"  # learned (MPE) or oracle (the true P; sim only)
     world_loss: float = 0.0  # weight of L2 to the exact clean track (sim only; 0: the paper's;
     # the OST models of MODELS set SIM_SUPERVISION's; it counts nothing on real data)
@@ -90,7 +91,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
 
 # fields whose default changed after checkpoints were written without them: the value
 # those checkpoints were trained with
-LEGACY: dict[str, Any] = {"vpp_samples": 0, "dlt_normalise": False}
+LEGACY: dict[str, Any] = {"vpp_samples": 0, "dlt_normalise": False, "opd_prior": "hold"}
 
 # OST on sim also learns from the L2 between the SDE's output and the exact clean track
 # (``world_loss``): supervision the paper could not have (it trains through pixels only, as
@@ -108,7 +109,9 @@ MODELS: dict[str, dict[str, Any]] = {
     "ost": {**SIM_SUPERVISION},
     "ost-no-sde": {"sde": False},
     "ost-no-mpe": {"mpe": False, **SIM_SUPERVISION},
-    "ost-no-vpp": {"vpp": False, **SIM_SUPERVISION},
+    # without the projection there is nothing to project a continued position through: the
+    # decoder corrects the same learned map along time, of the MLP's image points
+    "ost-no-vpp": {"vpp": False, "opd_prior": "linear", **SIM_SUPERVISION},
     "ost-no-opd": {"opd": False, **SIM_SUPERVISION},
     "ost-oracle": {"camera": "oracle", **SIM_SUPERVISION},
     "rnn": {"arch": "seq", "seq": "rnn"},

@@ -124,6 +124,13 @@ def test_a_run_differing_only_in_a_field_its_arch_never_reads_is_reused(tmp_path
         model = build_model(model_config(name, t_obs=6, t_pred=4, dlt_normalise=False))
         checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
         assert reusable(tmp_path, name, cfg) == reused, name
+    # the decoder's prior: read by OST's OPD only (not by the ablation without it, nor by
+    # the baselines), so a run from before the default became "world" is reused for those
+    for name, reused in (("gru", True), ("cv", True), ("ost-no-opd", True), ("ost", False),
+                         ("ost-oracle", False)):  # fmt: skip
+        model = build_model(model_config(name, t_obs=6, t_pred=4, opd_prior="hold"))
+        checkpoint.save(tmp_path / "last.pt", model, DataConfig(), epoch=3)
+        assert reusable(tmp_path, name, cfg) == reused, name
 
 
 def test_a_run_trained_on_other_truth_frames_is_not_reused(tmp_path):

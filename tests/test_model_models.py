@@ -258,7 +258,7 @@ def test_the_linear_prior_starts_as_hold_and_learns_its_map_along_time():
         out.full[:, :, TINY["t_obs"] :]))  # fmt: skip
     losses(out, b)["loss"].backward()
     assert float(model.opd_base.weight.grad.abs().sum()) > 0  # the map itself is learned
-    assert build_model(model_config("ost", **TINY)).opd_base is None  # hold: nothing learned
+    assert build_model(model_config("ost", opd_prior="hold", **TINY)).opd_base is None
 
 
 def test_the_world_prior_continues_the_positions_in_metres_and_projects_them_by_hand():
@@ -357,6 +357,15 @@ def test_checkpoints_from_before_the_expected_projection_load_as_point_projectio
     old = ModelConfig.from_dict(cfg)
     assert old.vpp_samples == 0 and build_model(old).eps is None
     assert build_model(model_config("ost-no-vpp", **TINY)).sde.net.out.out_features == 2
+
+
+def test_checkpoints_from_before_the_decoder_prior_load_holding_the_last_point():
+    cfg = model_config("ost", **TINY).to_dict()
+    assert cfg["opd_prior"] == "world"  # the default since the world prior
+    del cfg["opd_prior"]  # a checkpoint written before the field
+    old = ModelConfig.from_dict(cfg)
+    assert old.opd_prior == "hold" and build_model(old).opd_base is None
+    assert model_config("ost-no-vpp").opd_prior == "linear"  # nothing to project through
 
 
 def test_normalised_dlt_beats_the_plain_one_on_noisy_pairs_of_a_known_camera():
