@@ -45,6 +45,11 @@ from model.objective import losses
 from model.stream import StreamConfig, StreamWindows, dist_info, open_stream, want_stream
 from simgen.errors import cli_errors
 
+# Adam's learning rate from scratch, and when fine-tuning (--init). On the sim -> real bench a
+# checkpoint pre-trained with the decoder's world prior scored 167k zero-shot; fine-tuned
+# 300 steps it scored 1.96M at 1e-3, 3.4M at 3e-4 and 119k at 1e-4.
+LR, FINETUNE_LR = 1e-3, 1e-4
+
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
@@ -54,7 +59,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=10, help="epochs (passes over train windows)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
     p.add_argument("--batch-size", type=int, default=32, help="windows per step")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
+    p.add_argument(
+        "--lr", type=float, default=None,
+        help=f"Adam learning rate (default {LR:g}; {FINETUNE_LR:g} with --init: at {LR:g} "
+        "fine-tuning can undo what the pre-training learnt)",
+    )  # fmt: skip
     p.add_argument("--weight-decay", type=float, default=0.0, help="Adam weight decay")
     p.add_argument("--seed", type=int, default=0, help="seeds torch, numpy and the shuffling")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights (fine-tune)")
@@ -256,6 +265,13 @@ def rank0_first(open_fn, rank: int, world: int):
     return open_fn()
 
 
+def learning_rate(args: argparse.Namespace) -> float:
+    """``--lr``, else :data:`FINETUNE_LR` when fine-tuning (``--init``), else :data:`LR`."""
+    if args.lr is not None:
+        return args.lr
+    return FINETUNE_LR if args.init is not None else LR
+
+
 @cli_errors
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
@@ -287,7 +303,8 @@ def train(args: argparse.Namespace, rank: int, world: int, device: torch.device)
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=ids, find_unused_parameters=True
         )
-    opt = torch.optim.Adam(params, lr=args.lr, weight_decay=args.weight_decay) if params else None
+    lr = learning_rate(args)
+    opt = torch.optim.Adam(params, lr=lr, weight_decay=args.weight_decay) if params else None
     epoch, step, best, history = 0, 0, float("inf"), []
     if resumed is not None:
         if opt is not None and resumed.get("optimizer"):

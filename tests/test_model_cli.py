@@ -113,6 +113,9 @@ def test_fine_tune_a_sim_checkpoint_on_a_jrdb_layout_pickle(trained, tmp_path):
         k for k in a["state_dict"] if not torch.equal(a["state_dict"][k], b["state_dict"][k])
     ]
     assert changed  # the weights moved from the sim checkpoint's
+    # fine-tuning steps at a tenth of the from-scratch rate, unless --lr says otherwise
+    assert [g["lr"] for g in a["optimizer"]["param_groups"]] == [1e-3]
+    assert [g["lr"] for g in b["optimizer"]["param_groups"]] == [1e-4]
 
 
 def test_bad_input_gets_one_sentence_and_exit_code_2(trained, tmp_path):
