@@ -84,7 +84,7 @@ class ModelConfig:
 # the values a string field may take
 CHOICES: dict[str, tuple[str, ...]] = {
     "arch": ("ost", "seq", "kalman-seq", "cv"),
-    "seq": ("transformer", "rnn", "lstm", "gru"),
+    "seq": ("transformer", "rnn", "lstm", "gru"),  # also model.layers.SEQ_KINDS
     "opd_prior": ("hold", "cv", "mean", "linear", "world"),
     "camera": ("learned", "oracle"),
 }

@@ -11,7 +11,9 @@ import math
 import torch
 from torch import nn
 
-SEQ_KINDS = ("transformer", "rnn", "lstm", "gru")
+from model.config import CHOICES
+
+SEQ_KINDS = CHOICES["seq"]
 
 
 class PositionalEncoding(nn.Module):
