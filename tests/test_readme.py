@@ -22,9 +22,12 @@ README = (ROOT / "README.md").read_text()
 FENCE = re.compile(r"^```([\w-]*)\n(.*?)^```", re.M | re.S)
 
 
-def blocks(lang: str) -> list[str]:
-    """The README's fenced blocks of ``lang`` ("" for plain fences)."""
-    return [body for tag, body in FENCE.findall(README) if tag == lang]
+DOCS = {p.name: p.read_text() for p in sorted((ROOT / "docs").glob("*.md"))}
+
+
+def blocks(lang: str, text: str = README) -> list[str]:
+    """The fenced blocks of ``lang`` ("" for plain fences) of ``text`` (the README)."""
+    return [body for tag, body in FENCE.findall(text) if tag == lang]
 
 
 def section(title: str) -> str:
@@ -94,13 +97,16 @@ def check_dataset_block(shown: list[object], root: Path) -> None:
 
 # -- the shell lines -----------------------------------------------------------------------
 def shell_commands() -> list[tuple[str, str, list[str]]]:
-    """(line, module or script, its --flags) for each ``python -m simgen.X`` / ``python bench/...``
-    line of the README's shell blocks; the generate flag table counts as generate's."""
+    """(line, module or script, its --flags) for each ``python -m simgen.X`` / ``model.X`` /
+    ``python bench/...`` line of the shell blocks of the README and of ``docs/*.md``; the
+    generate flag table counts as generate's."""
     out = []
-    for body in blocks("") + blocks("bash") + blocks("sh"):
+    texts = [README, *DOCS.values()]
+    bodies = [b for text in texts for lang in ("", "bash", "sh") for b in blocks(lang, text)]
+    for body in bodies:
         for line in body.splitlines():
             words = shlex.split(line, comments=True)
-            if words[:2] == ["python", "-m"] and words[2].startswith("simgen."):
+            if words[:2] == ["python", "-m"] and words[2].startswith(("simgen.", "model.")):
                 target, args = words[2], words[3:]
             elif words[:1] == ["python"] and len(words) > 1 and words[1].startswith("bench/"):
                 target, args = words[1], words[2:]
@@ -132,7 +138,15 @@ def help_flags(target: str) -> frozenset[str]:
 def test_the_readme_shows_every_entry_point():
     targets = {t for _, t, _ in shell_commands()}
     want = {f"simgen.{m}" for m in ("generate", "renoise", "sweep", "preview")}
+    want |= {"model.train", "model.evaluate"}
     assert want <= targets
+
+
+def test_the_docs_the_readme_names_exist():
+    named = set(re.findall(r"\bdocs/[\w./-]+\.(?:md|png)", README))
+    assert "docs/model-benchmarks.md" in named
+    missing = sorted(n for n in named if not (ROOT / n).is_file())
+    assert missing == [], f"the README names docs that do not exist: {missing}"
 
 
 @pytest.mark.parametrize(
