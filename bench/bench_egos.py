@@ -7,9 +7,13 @@ wall time, the CPU time of the generator's processes, scenes/s and the usable wi
 
     python bench/bench_egos.py                          # K = 1, 2, 4, --n 1000 --workers 2
     python bench/bench_egos.py --egos 1 4 -- --n 200 --workers 1
+    python bench/bench_egos.py --egos 1 8 --repeats 3 -- --n 1000 --workers 2 --frames 200
 
 The machine is shared: compare figures of one run only, and read the CPU time beside the
-wall time (it is less moved by other work on the machine).
+wall time (it is less moved by other work on the machine). ``--repeats R`` runs R rounds
+(each round every K once, the order turned by one each round, so that a slow spell does not
+fall on one K) and prints each K's median wall and CPU time with the wall range; the same
+seed gives the same dataset every round, so the windows are the same.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -38,7 +43,12 @@ def run(k: int, flags: list[str], out: Path) -> dict[str, float]:
     cmd = [sys.executable, "-m", "simgen.generate", *flags, "--egos-per-sim", str(k)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([*cmd, "--out", str(out), "--overwrite", "--quiet"], env=env, check=True)
+    subprocess.run(
+        [*cmd, "--out", str(out), "--overwrite", "--quiet"],
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,  # the run summary; errors still reach stderr
+    )
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -54,28 +64,57 @@ def run(k: int, flags: list[str], out: Path) -> dict[str, float]:
     }
 
 
+def rounds(ks: list[int], repeats: int) -> list[int]:
+    """The order the runs go in: ``repeats`` rounds of every K, each round's order turned by
+    one from the round before (K = 1, 4, 8 then 4, 8, 1 then 8, 1, 4)."""
+    return [ks[(i + r) % len(ks)] for r in range(repeats) for i in range(len(ks))]
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--egos", type=int, nargs="+", default=[1, 2, 4], help="values of K")
     p.add_argument(
+        "--repeats", type=int, default=1, help="rounds of every K; medians are printed (default 1)"
+    )
+    p.add_argument(
         "flags", nargs="*", help="generator flags after -- (default: --n 1000 --workers 2)"
     )
     a = p.parse_args()
+    if a.repeats < 1:
+        p.error(f"--repeats must be at least 1, got {a.repeats}")
     flags = a.flags or DEFAULT_FLAGS
     print(f"config: python -m simgen.generate {' '.join(flags)} --egos-per-sim K")
+    if a.repeats > 1:
+        print(f"{a.repeats} rounds; wall and CPU s are medians, the wall's range in brackets")
     print(f"{'K':>2} {'wall s':>8} {'cpu s':>8} {'scenes/s':>9} {'natural':>8} {'masked':>7} "
           f"{'nat/s':>7} {'mask/s':>7} {'usable scenes':>14}")  # fmt: skip
+    runs: dict[int, list[dict[str, float]]] = {k: [] for k in a.egos}
     with tempfile.TemporaryDirectory(prefix="bench-egos-") as tmp:
+        for k in rounds(a.egos, a.repeats):
+            runs[k].append(run(k, flags, Path(tmp) / f"k{k}"))
+            if a.repeats == 1:
+                show(k, runs[k])
+    if a.repeats > 1:
         for k in a.egos:
-            r = run(k, flags, Path(tmp) / f"k{k}")
-            w = r["wall"]
-            print(
-                f"{k:>2} {w:8.1f} {r['cpu']:8.1f} {r['scenes'] / w:9.2f} {r['natural']:8d} "
-                f"{r['masked']:7d} {r['natural'] / w:7.1f} {r['masked'] / w:7.1f} "
-                f"{r['natural_scenes']:>6d} of {r['scenes']}",
-                flush=True,
-            )
+            show(k, runs[k])
     return 0
+
+
+def show(k: int, rs: list[dict[str, float]]) -> None:
+    """One K's line: the median wall and CPU s of its runs (the wall's range if several)."""
+    r = rs[0]
+    w = statistics.median(x["wall"] for x in rs)
+    cpu = statistics.median(x["cpu"] for x in rs)
+    spread = ""
+    if len(rs) > 1:
+        walls = [x["wall"] for x in rs]
+        spread = f"  (wall {min(walls):.1f}-{max(walls):.1f})"
+    print(
+        f"{k:>2} {w:8.1f} {cpu:8.1f} {r['scenes'] / w:9.2f} {r['natural']:8d} "
+        f"{r['masked']:7d} {r['natural'] / w:7.1f} {r['masked'] / w:7.1f} "
+        f"{r['natural_scenes']:>6d} of {r['scenes']}{spread}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

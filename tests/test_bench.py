@@ -73,3 +73,25 @@ def test_ratio_and_phases_parts_print_consistent_figures():
     assert float(phases["label:   of which building rays"]) <= float(phases["label: occlusion"])
     write = float(phases["write: all (write_shard)"])
     assert 0 < float(phases["write: Parquet"]) <= write
+
+
+def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(tmp_path):
+    sys.path.insert(0, str(ROOT))
+    from bench.bench_egos import rounds
+
+    assert rounds([1, 4, 8], 3) == [1, 4, 8, 4, 8, 1, 8, 1, 4]
+    assert rounds([2], 2) == [2, 2]
+    proc = subprocess.run(
+        [sys.executable, "bench/bench_egos.py", "--egos", "1", "2", "--repeats", "2", "--",
+         "--n", "4", "--workers", "1", "--frames", "40", "--scenes-per-sim", "2",
+         "--warmup", "5", "--t-obs", "10", "--t-pred", "10"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    row = re.compile(r"^\s*\d+\s+[\d.]+\s+[\d.]+\s")  # K, wall s, CPU s, ...
+    lines = [ln.split() for ln in proc.stdout.splitlines() if row.match(ln)]
+    assert [ln[0] for ln in lines] == ["1", "2"]  # one line a K, after both rounds
+    for ln in lines:
+        lo, hi = map(float, re.search(r"wall ([\d.]+)-([\d.]+)", " ".join(ln)).groups())
+        assert lo <= float(ln[1]) <= hi  # the median lies within the range of the rounds
+        assert ln[-4:-2] == ["of", "4"]  # every scene counted
