@@ -112,8 +112,13 @@ def shell_commands() -> list[tuple[str, str, list[str]]]:
                 target, args = words[1], words[2:]
             else:
                 continue
+            shown = line.split("#")[0].strip()
+            if "--" in args:  # a bench's generator flags follow a bare --
+                args, passed = args[: args.index("--")], args[args.index("--") + 1 :]
+                passed = [a.split("=")[0] for a in passed if a.startswith("--")]
+                out.append((f"{shown} (after --)", "simgen.generate", passed))
             flags = [a.split("=")[0] for a in args if a.startswith("--")]
-            out.append((line.split("#")[0].strip(), target, flags))
+            out.append((shown, target, flags))
     table = re.findall(r"^\|([^|\n]*)\|", section("Generate scenes"), flags=re.M)
     flags = [f for cell in table for f in re.findall(r"`(--[\w-]+)`", cell)]
     out.append(("the generate flag table", "simgen.generate", flags))
