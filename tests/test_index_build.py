@@ -248,9 +248,12 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
     ten_shards, tmp_path, monkeypatch
 ):
     """Ctrl-C during a pooled build: the shards being read finish (their parts are kept), the
-    others are not started, and the rerun reads only what is missing."""
+    others are not started, and the rerun reads only what is missing.
+
+    The SIGINT comes from the worker that reads the first shard, once it has read it, so it
+    reaches the parent while its pool runs (a timer in the parent could fire before the pool
+    starts on a slow machine, or after it is done)."""
     import signal
-    import threading
     import time
 
     real = index_build.shard_windows
@@ -259,18 +262,21 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
     def slow(ds, rec, *args):  # runs in the forked workers
         if rec["chunk"] != first:
             time.sleep(3.0)
-        return real(ds, rec, *args)
+            return real(ds, rec, *args)
+        found = real(ds, rec, *args)
+        # A terminal's Ctrl-C reaches the workers too: they ignore it and finish their shard
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getppid(), signal.SIGINT)  # and the building process cancels the rest
+        return found
 
     monkeypatch.setattr(index_build, "shard_windows", slow)
-    timer = threading.Timer(0.7, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
     with pytest.raises(KeyboardInterrupt):
         WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=2)
-    timer.join()
     kept = list((tmp_path / "parts").rglob("*.parquet"))
     # At most the first shard, the 2 being read and the 3 a pool queues ahead (fewer on a
     # machine slow to start the pool); 10 without the cancel.
     assert len(kept) <= 6 and not list(tmp_path.glob("*.parquet"))
+    assert any(p.name.startswith(f"{int(first):06d}-") for p in kept)  # the read shard's part
     monkeypatch.setattr(index_build, "shard_windows", real)
     calls = _counting(monkeypatch)
     index = WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=1)
