@@ -251,8 +251,7 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
     others are not started, and the rerun reads only what is missing.
 
     The SIGINT comes from the worker that reads the first shard, once it has read it, so it
-    reaches the parent while its pool runs (a timer in the parent could fire before the pool
-    starts on a slow machine, or after it is done)."""
+    reaches the parent while its pool runs, whatever the machine's speed."""
     import signal
     import time
 
@@ -270,8 +269,14 @@ def test_ctrl_c_cancels_the_shards_not_started_and_keeps_the_rest(
         return found
 
     monkeypatch.setattr(index_build, "shard_windows", slow)
-    with pytest.raises(KeyboardInterrupt):
-        WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=2)
+    # Python's Ctrl-C handler, also where pytest was started with SIGINT ignored (a shell
+    # starts a background job so, and Python then installs none)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            WindowIndex(ten_shards, "natural", CFG, index_dir=tmp_path, workers=2)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     kept = list((tmp_path / "parts").rglob("*.parquet"))
     # At most the first shard, the 2 being read and the 3 a pool queues ahead (fewer on a
     # machine slow to start the pool); 10 without the cancel.
