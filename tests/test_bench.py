@@ -75,8 +75,8 @@ def test_ratio_and_phases_parts_print_consistent_figures():
     assert 0 < float(phases["write: Parquet"]) <= write
 
 
-def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(tmp_path):
-    sys.path.insert(0, str(ROOT))
+def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
     from bench.bench_egos import rounds
 
     assert rounds([1, 4, 8], 3) == [1, 4, 8, 4, 8, 1, 8, 1, 4]
