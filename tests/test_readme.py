@@ -22,7 +22,7 @@ README = (ROOT / "README.md").read_text()
 FENCE = re.compile(r"^```([\w-]*)\n(.*?)^```", re.M | re.S)
 
 
-DOCS = {p.name: p.read_text() for p in sorted((ROOT / "docs").glob("*.md"))}
+DOCS = [p.read_text() for p in sorted((ROOT / "docs").glob("*.md"))]
 
 
 def blocks(lang: str, text: str = README) -> list[str]:
@@ -96,12 +96,11 @@ def check_dataset_block(shown: list[object], root: Path) -> None:
 
 
 # -- the shell lines -----------------------------------------------------------------------
-def shell_commands() -> list[tuple[str, str, list[str]]]:
+def shell_commands(texts: tuple[str, ...] = (README, *DOCS)) -> list[tuple[str, str, list[str]]]:
     """(line, module or script, its --flags) for each ``python -m simgen.X`` / ``model.X`` /
-    ``python bench/...`` line of the shell blocks of the README and of ``docs/*.md``; the
-    generate flag table counts as generate's."""
+    ``python bench/...`` line of the shell blocks of ``texts`` (the README and ``docs/*.md``);
+    the generate flag table counts as generate's."""
     out = []
-    texts = [README, *DOCS.values()]
     bodies = [b for text in texts for lang in ("", "bash", "sh") for b in blocks(lang, text)]
     for body in bodies:
         for line in body.splitlines():
@@ -141,7 +140,7 @@ def help_flags(target: str) -> frozenset[str]:
 
 
 def test_the_readme_shows_every_entry_point():
-    targets = {t for _, t, _ in shell_commands()}
+    targets = {t for _, t, _ in shell_commands((README,))}
     want = {f"simgen.{m}" for m in ("generate", "renoise", "sweep", "preview")}
     want |= {"model.train", "model.evaluate"}
     assert want <= targets
