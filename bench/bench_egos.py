@@ -1,13 +1,15 @@
-"""Scenes/s and usable windows/s with K = 1, 2, 4 egos per simulation (issue 14).
+"""Scenes/s and usable windows/s with K = 1, 2, 4 egos per simulation (issue 14), and with
+S frames per SUMO step.
 
-Runs ``python -m simgen.generate`` once per K, one after another, with the same flags
-otherwise (default: ``--n 1000 --workers 2``, the urban preset), and prints for each K the
-wall time, the CPU time of the generator's processes, scenes/s and the usable windows
-(natural / masked) with their rate::
+Runs ``python -m simgen.generate`` once per K (and S: ``--frames-per-step``), one after
+another, with the same flags otherwise (default: ``--n 1000 --workers 2``, the urban
+preset), and prints for each the wall time, the CPU time of the generator's processes,
+scenes/s and the usable windows (natural / masked) with their rate::
 
     python bench/bench_egos.py                          # K = 1, 2, 4, --n 1000 --workers 2
     python bench/bench_egos.py --egos 1 4 -- --n 200 --workers 1
     python bench/bench_egos.py --egos 1 8 --repeats 3 -- --n 1000 --workers 2 --frames 200
+    python bench/bench_egos.py --egos 8 --steps 1 2 3 --repeats 3 -- --n 1000 --workers 2 --frames 200
 
 The machine is shared: compare figures of one run only, and read the CPU time beside the
 wall time (it is less moved by other work on the machine). ``--repeats R`` runs R rounds
@@ -37,10 +39,12 @@ from simgen.report import totals  # noqa: E402
 DEFAULT_FLAGS = ["--n", "1000", "--workers", "2"]
 
 
-def run(k: int, flags: list[str], out: Path) -> dict[str, float]:
-    """Generate with ``--egos-per-sim k``; wall and CPU seconds, scenes, usable windows."""
+def run(k: int, flags: list[str], out: Path, steps: int = 1) -> dict[str, float]:
+    """Generate with ``--egos-per-sim k --frames-per-step steps``; wall and CPU seconds,
+    scenes, usable windows."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "simgen.generate", *flags, "--egos-per-sim", str(k)]
+    cmd += ["--frames-per-step", str(steps)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(
@@ -64,15 +68,18 @@ def run(k: int, flags: list[str], out: Path) -> dict[str, float]:
     }
 
 
-def rounds(ks: list[int], repeats: int) -> list[int]:
-    """The order the runs go in: ``repeats`` rounds of every K, each round's order turned by
-    one from the round before (K = 1, 4, 8 then 4, 8, 1 then 8, 1, 4)."""
+def rounds(ks: list, repeats: int) -> list:
+    """The order the runs go in: ``repeats`` rounds of every K (or (K, S) pair), each round's
+    order turned by one from the round before (K = 1, 4, 8 then 4, 8, 1 then 8, 1, 4)."""
     return [ks[(i + r) % len(ks)] for r in range(repeats) for i in range(len(ks))]
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--egos", type=int, nargs="+", default=[1, 2, 4], help="values of K")
+    p.add_argument(
+        "--steps", type=int, nargs="+", default=[1], help="values of S, frames per SUMO step"
+    )
     p.add_argument(
         "--repeats", type=int, default=1, help="rounds of every K; medians are printed (default 1)"
     )
@@ -83,25 +90,30 @@ def main() -> int:
     if a.repeats < 1:
         p.error(f"--repeats must be at least 1, got {a.repeats}")
     flags = a.flags or DEFAULT_FLAGS
-    print(f"config: python -m simgen.generate {' '.join(flags)} --egos-per-sim K")
+    print(
+        f"config: python -m simgen.generate {' '.join(flags)} --egos-per-sim K --frames-per-step S"
+    )
     if a.repeats > 1:
         print(f"{a.repeats} rounds; wall and CPU s are medians, the wall's range in brackets")
-    print(f"{'K':>2} {'wall s':>8} {'cpu s':>8} {'scenes/s':>9} {'natural':>8} {'masked':>7} "
-          f"{'nat/s':>7} {'mask/s':>7} {'usable scenes':>14}")  # fmt: skip
-    runs: dict[int, list[dict[str, float]]] = {k: [] for k in a.egos}
+    print(f"{'K':>2} {'S':>2} {'wall s':>8} {'cpu s':>8} {'scenes/s':>9} {'natural':>8} "
+          f"{'masked':>7} {'nat/s':>7} {'mask/s':>7} {'usable scenes':>14}")  # fmt: skip
+    configs = [(k, s) for k in a.egos for s in a.steps]
+    runs: dict[tuple[int, int], list[dict[str, float]]] = {c: [] for c in configs}
     with tempfile.TemporaryDirectory(prefix="bench-egos-") as tmp:
-        for k in rounds(a.egos, a.repeats):
-            runs[k].append(run(k, flags, Path(tmp) / f"k{k}"))
+        for k, s in rounds(configs, a.repeats):
+            runs[k, s].append(run(k, flags, Path(tmp) / f"k{k}s{s}", s))
             if a.repeats == 1:
-                show(k, runs[k])
+                show((k, s), runs[k, s])
     if a.repeats > 1:
-        for k in a.egos:
-            show(k, runs[k])
+        for c in configs:
+            show(c, runs[c])
     return 0
 
 
-def show(k: int, rs: list[dict[str, float]]) -> None:
-    """One K's line: the median wall and CPU s of its runs (the wall's range if several)."""
+def show(config: tuple[int, int], rs: list[dict[str, float]]) -> None:
+    """One (K, S)'s line: the median wall and CPU s of its runs (the wall's range if
+    several)."""
+    k, s = config
     r = rs[0]
     w = statistics.median(x["wall"] for x in rs)
     cpu = statistics.median(x["cpu"] for x in rs)
@@ -110,7 +122,7 @@ def show(k: int, rs: list[dict[str, float]]) -> None:
         walls = [x["wall"] for x in rs]
         spread = f"  (wall {min(walls):.1f}-{max(walls):.1f})"
     print(
-        f"{k:>2} {w:8.1f} {cpu:8.1f} {r['scenes'] / w:9.2f} {r['natural']:8d} "
+        f"{k:>2} {s:>2} {w:8.1f} {cpu:8.1f} {r['scenes'] / w:9.2f} {r['natural']:8d} "
         f"{r['masked']:7d} {r['natural'] / w:7.1f} {r['masked'] / w:7.1f} "
         f"{r['natural_scenes']:>6d} of {r['scenes']}{spread}",
         flush=True,

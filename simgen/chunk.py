@@ -148,6 +148,7 @@ def make_backend(
         focus=focus,
         work_dir=work_dir,
         egos=t.egos_per_sim,
+        every=t.frames_per_step,
     )
 
 

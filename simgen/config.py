@@ -31,7 +31,7 @@ _NEW_FIELDS = {
         "rig": "", "panorama": "", "jitter_height": 0.0, "jitter_pitch": 0.0,
         "jitter_roll": 0.0, "jitter_yaw": 0.0,
     },
-    "traffic": {"ego_kind": "vehicle", "egos_per_sim": 1},
+    "traffic": {"ego_kind": "vehicle", "egos_per_sim": 1, "frames_per_step": 1},
     "windows": {"masked_targets": 1},
 }  # fmt: skip
 
@@ -75,6 +75,10 @@ class TrafficConfig:
     # its own scenes from the same traffic; focus_pedestrians are shared among them (each
     # keeps focus_pedestrians / egos_per_sim), escorts are per ego
     egos_per_sim: int = 1
+    # frames per SUMO step: 1 simulates every frame; 2 steps SUMO at twice the frame
+    # interval and interpolates the frame between (simgen.backends.substeps), about halving
+    # the simulation's cost
+    frames_per_step: int = 1
 
 
 @dataclass(frozen=True)
@@ -212,6 +216,15 @@ class GeneratorConfig:
             "traffic shares must be >= 0 and add up to at most 1",
         )
         need(t.warmup >= 0, f"traffic warmup must be >= 0 s, got {t.warmup}")
+        need(
+            1 <= t.frames_per_step <= 5,
+            f"--frames-per-step must be in [1, 5], got {t.frames_per_step}",
+        )
+        need(
+            t.frames_per_step == 1 or self.backend == "sumo",
+            f"--frames-per-step {t.frames_per_step} needs --backend sumo (highway-env steps "
+            "at its own frequency); leave it at 1 with --backend highway",
+        )
         c = self.camera
         need(c.mode in CAMERA_MODES, f"unknown camera mode {c.mode!r}; use ego or static")
         need(

@@ -154,6 +154,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="camera egos in one simulation, each recording its own scenes from the same "
         "traffic (default 1)",
     )
+    p.add_argument(
+        "--frames-per-step",
+        type=int,
+        default=None,
+        help="frames per SUMO step: 2 steps SUMO at twice the frame interval and "
+        "interpolates the frames between, about halving the simulation's cost (default 1)",
+    )
     p.add_argument("--workers", type=int, default=None, help="worker processes (default 1)")
     p.add_argument(
         "--ray",
@@ -252,6 +259,8 @@ def config_from_args(a: argparse.Namespace) -> GeneratorConfig:
         cfg = replace(cfg, traffic=replace(cfg.traffic, warmup=a.warmup))
     if a.egos_per_sim is not None:
         cfg = replace(cfg, traffic=replace(cfg.traffic, egos_per_sim=a.egos_per_sim))
+    if a.frames_per_step is not None:
+        cfg = replace(cfg, traffic=replace(cfg.traffic, frames_per_step=a.frames_per_step))
     if a.camera is not None:
         cfg = replace(cfg, camera=replace(cfg.camera, mode=a.camera))
     if a.noise is not None:

@@ -23,8 +23,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def sumo_backend(net_file: Path, dt: float, duration: float, seed: int, ego: bool = True):
-    """A (not started) SUMO backend with the default traffic of :class:`TrafficConfig`."""
+def sumo_backend(
+    net_file: Path, dt: float, duration: float, seed: int, ego: bool = True, every: int = 1
+):
+    """A (not started) SUMO backend with the default traffic of :class:`TrafficConfig`,
+    stepped once every ``every`` frames of ``dt`` s."""
     from simgen.backends.sumo import SumoBackend
     from simgen.config import TrafficConfig
 
@@ -38,6 +41,7 @@ def sumo_backend(net_file: Path, dt: float, duration: float, seed: int, ego: boo
         pedestrian_rate=t.pedestrian_rate,
         shares={"truck": t.truck_share, "bus": t.bus_share, "bicycle": t.bicycle_share},
         ego=ego,
+        every=every,
     )
 
 

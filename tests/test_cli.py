@@ -254,6 +254,12 @@ def test_resume_complete_dataset_is_a_no_op_and_cleans_leftovers(tiny_dataset, t
         (["--camera", "drone"], r"unknown camera mode 'drone'; use ego or static"),
         (["--noise", "bogus"], r"unknown noise preset 'bogus'; use one of"),
         (["--workers", "0"], r"--workers must be at least 1"),
+        (["--frames-per-step", "0"], r"--frames-per-step must be in \[1, 5\], got 0"),
+        (["--frames-per-step", "9"], r"--frames-per-step must be in \[1, 5\], got 9"),
+        (
+            ["--backend", "highway", "--frames-per-step", "2"],
+            r"--frames-per-step 2 needs --backend sumo .*leave it at 1 with --backend highway",
+        ),
         (["--resume", "--overwrite"], r"contradict each other; pass one of them"),
         (["--n", "abc"], r"argument --n: invalid int value: 'abc'; see .*--help"),
         (["--bogus-flag"], r"unrecognized arguments: --bogus-flag; see .*--help"),

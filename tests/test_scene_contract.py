@@ -24,14 +24,18 @@ KNOWN_NOISE = NoiseConfig(
 )
 
 
-def make_cfg(noise: NoiseConfig | None = None, **camera) -> GeneratorConfig:
+def make_cfg(
+    noise: NoiseConfig | None = None, frames_per_step: int = 1, **camera
+) -> GeneratorConfig:
     extra = {} if noise is None else {"noise": noise}
     return GeneratorConfig(
         n=2,
         frames=50,
         scenes_per_sim=2,
         # Busier than the default so that every check sees many agents of each kind.
-        traffic=TrafficConfig(vehicle_rate=0.4, pedestrian_rate=0.4, warmup=150.0),
+        traffic=TrafficConfig(
+            vehicle_rate=0.4, pedestrian_rate=0.4, warmup=150.0, frames_per_step=frames_per_step
+        ),
         camera=CameraConfig(**camera),
         **extra,
     ).validate()
@@ -55,10 +59,12 @@ def simulate(cfg: GeneratorConfig, root: Path):
     return map_dir, scenes, list(Dataset(root))
 
 
-@pytest.fixture(scope="module", params=["ego", "static"])
+@pytest.fixture(scope="module", params=["ego", "static", "ego-every-3"])
 def generated(request, tmp_path_factory):
-    """(config, map dir, scenes as simulated, the same scenes read back from disk)."""
-    cfg = make_cfg(mode=request.param)
+    """(config, map dir, scenes as simulated, the same scenes read back from disk); in
+    ``ego-every-3`` SUMO steps once every 3 frames and the frames between are interpolated."""
+    mode, _, every = request.param.partition("-every-")
+    cfg = make_cfg(mode=mode, frames_per_step=int(every or 1))
     map_dir, scenes, read = simulate(cfg, tmp_path_factory.mktemp(f"contract-{request.param}"))
     return cfg, map_dir, scenes, read
 

@@ -1,4 +1,5 @@
-"""The SUMO backend: one libsumo simulation in this process, stepped at the frame rate.
+"""The SUMO backend: one libsumo simulation in this process, stepped at the frame rate
+(or once every ``every`` frames, the frames between interpolated: :mod:`.substeps`).
 
 Traffic is a trip file drawn from the chunk's generator (Poisson departures, random
 origin and destination edges that allow the agent's class); SUMO routes each trip when it
@@ -27,6 +28,7 @@ import numpy as np
 
 from simgen.backends import sumo_ego
 from simgen.backends.base import AgentInfo, FrameBatch
+from simgen.backends.substeps import fill_frames, steps_for
 from simgen.backends.sumo_ego import CarEgo, camera_points, ego_ids, ego_view, hand_over
 from simgen.backends.sumo_focus import FIRST_ID, Focus, Street
 from simgen.backends.sumo_getters import fast_getters
@@ -36,6 +38,7 @@ from simgen.backends.sumo_traffic import (
     EGO_MAX_SPEED,
     EGO_SIZE,
     PED,
+    TRAFFIC_OPTIONS,
     VTYPES,
     class_edges,
     write_trips,
@@ -44,10 +47,9 @@ from simgen.errors import SimgenError
 
 EGO = "ego"
 
-EGO_CHECK_EVERY = 5  # steps between checks of the ego's route (0.5 s at 10 fps)
+EGO_CHECK_EVERY = 5  # frames between checks of the ego's route (0.5 s at 10 fps)
 EGO_OFFSET = EGO_SIZE[0] / 2  # m, front bumper -> footprint centre
-FOCUS_EVERY = 10  # steps between the focus's checks (1 s at 10 fps)
-LANE_CHANGE_S = 2.0  # s a lane change takes
+FOCUS_EVERY = 10  # frames between the focus's checks (1 s at 10 fps)
 
 _active: str | None = None  # the label of the simulation running in this process
 
@@ -66,7 +68,7 @@ class SumoBackend:
 
     Args:
         net_file: the SUMO network.
-        dt: step length in seconds (one frame).
+        dt: the frame interval in seconds.
         duration: seconds of traffic to draw (warm-up included).
         seed: SUMO's seed and the trip generator's.
         vehicle_rate, pedestrian_rate, shares: the background traffic (see :func:`write_trips`).
@@ -78,6 +80,7 @@ class SumoBackend:
             shared among the cameras; escorts, reach, ahead, escort_speed; for a fixed camera also ``junction``: one
             junction id, or a list of them for several fixed cameras, each with its own
             focus traffic), or None for background traffic only.
+        every: frames per SUMO step (step length ``every * dt``; :mod:`.substeps`).
         egos: the cameras: egos in the simulation (with ``ego``), each with its own focus
             traffic, or fixed cameras (one batch each from :meth:`record_egos`).
         work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
@@ -100,6 +103,7 @@ class SumoBackend:
         focus: dict[str, Any] | None = None,
         work_dir: Path | None = None,
         egos: int = 1,
+        every: int = 1,
     ):
         self.net_file = Path(net_file)
         self.work_dir = work_dir
@@ -109,6 +113,7 @@ class SumoBackend:
             "shares": dict(shares),
         }
         self.dt = dt
+        self.every = int(every)
         self.duration = duration
         self.seed = int(seed)
         self.with_ego = ego
@@ -151,34 +156,10 @@ class SumoBackend:
             "-r",
             str(trips),
             "--step-length",
-            f"{self.dt}",
+            f"{self.dt * self.every}",
             "--seed",
             str(self.seed % (2**31)),
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-            "--ignore-route-errors",
-            "true",
-            "--time-to-teleport",
-            "90",
-            "--pedestrian.striping.jamtime",
-            "60",
-            "--collision.action",
-            "warn",
-            "--collision.check-junctions",
-            "false",
-            # Lane changes take LANE_CHANGE_S instead of one step: no 3 m sideways jumps
-            # of an agent, or of the camera, between two frames.
-            "--lanechange.duration",
-            f"{LANE_CHANGE_S}",
-            # Persons in junction walking areas follow paths drawn with 20 points (not 4),
-            # in stripes 1 m wide (not 0.64): with the defaults they switch paths and stripes
-            # by up to 3 m in one step; with these, 20x fewer steps exceed 3 m/s.
-            "--pedestrian.striping.walkingarea-detail",
-            "20",
-            "--pedestrian.striping.stripe-width",
-            "1.0",
+            *TRAFFIC_OPTIONS,
             "--log",
             str(Path(self._tmp.name) / "sumo.log"),
         ]
@@ -286,16 +267,17 @@ class SumoBackend:
     def warm_up(self, seconds: float) -> None:
         """Step ``seconds`` of simulated time without recording (the ego keeps driving)."""
         vlist, step = self._getters[0], self._getters[-1]
-        for _ in range(int(round(seconds / self.dt))):
+        for _ in range(int(round(seconds / (self.dt * self.every)))):
             step()
             self.upkeep(vlist() if self.with_ego else (), ego_every=1)
 
     def upkeep(self, vids: tuple[str, ...], ego_every: int = EGO_CHECK_EVERY) -> bool:
         """What runs after each step besides SUMO's own traffic: the ego's route upkeep
-        every ``ego_every`` steps (``vids``: the vehicles now in the simulation) and the
-        focus traffic every :data:`FOCUS_EVERY`. True if the focus inserted or removed agents
-        (ID lists read before it are then stale)."""
+        every ``ego_every`` frames (``vids``: the vehicles now in the simulation) and the
+        focus traffic every :data:`FOCUS_EVERY`, both rounded to whole steps. True if the
+        focus inserted or removed agents (ID lists read before it are then stale)."""
         self._steps += 1
+        ego_every = max(1, ego_every // self.every)
         if self.with_ego and self._steps % ego_every == 0:
             if self.robots:
                 persons = self._getters[1]()
@@ -303,7 +285,7 @@ class SumoBackend:
                     robot.keep_walking(persons)
             for car in self.cars:
                 car.keep_driving(vids, self._getters[7])
-        if self.foci and self._steps % FOCUS_EVERY == 0:
+        if self.foci and self._steps % max(1, FOCUS_EVERY // self.every) == 0:
             for focus in self.foci:
                 focus.step()
             return True
@@ -344,8 +326,9 @@ class SumoBackend:
         return self.record_egos(n_frames)[0]
 
     def record_egos(self, n_frames: int) -> list[FrameBatch]:
-        """Step ``n_frames`` times, reading every agent's position and angle after each step;
-        one batch per camera (``egos``), all from the same steps and reads.
+        """Step through ``n_frames`` frames (once every ``every``, see :mod:`.substeps`),
+        reading every agent's position and angle after each step; one batch per camera
+        (``egos``), all from the same steps and reads.
 
         This loop is the generator's hot path (one getter call per agent and frame for the
         position, one for the angle), so lookups are hoisted out of it and everything else
@@ -365,8 +348,9 @@ class SumoBackend:
         # collector hundreds of times a scene (a few ms); tuples of floats hold no cycles.
         gc_was_enabled = gc.isenabled()
         gc.disable()
+        n_steps = steps_for(n_frames, self.every)
         try:
-            for _ in range(n_frames):
+            for _ in range(n_steps):
                 step()
                 vids = vlist()
                 pids = plist()
@@ -382,7 +366,7 @@ class SumoBackend:
                 codes.append(last_codes)
                 times.append(now())
             M = len(ang)
-            frame = np.repeat(np.arange(n_frames), [len(c) for c in codes])
+            frame = np.repeat(np.arange(n_steps), [len(c) for c in codes])
             agent = np.concatenate(codes) if codes else np.zeros(0, dtype=np.int64)
             xy_arr = np.fromiter(itertools.chain.from_iterable(xy), np.float64, 2 * M)
             heading = np.fromiter(ang, np.float64, M)  # SUMO's angle: degrees clockwise from north
@@ -392,15 +376,16 @@ class SumoBackend:
         finally:
             if gc_was_enabled:
                 gc.enable()
-        whole = FrameBatch(
+        steps = FrameBatch(
             time=np.asarray(times, dtype=np.float64),
             frame=frame,
             agent=agent,
             ids=self._id_list,
             xy=xy_arr.reshape(M, 2),
             heading=heading,
-            ego=np.full((n_frames, 4), np.nan),
+            ego=np.full((n_steps, 4), np.nan),
         )
+        whole = fill_frames(steps, self.every, n_frames, self.dt)
         if not self.ids:  # fixed cameras: they all see the same batch
             return [whole] * self.n_cameras
         codes = [self._codes.get(e) for e in self.ids]

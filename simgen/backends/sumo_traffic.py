@@ -23,6 +23,36 @@ VTYPES = {
 PED = ("pedestrian", 0.3, 0.5, 1.72)  # type, length, width, height (m)
 EGO_SIZE = (4.6, 1.8, 1.5)  # m, the camera car: length, width, height
 EGO_MAX_SPEED = 13.9  # m/s (50 km/h)
+LANE_CHANGE_S = 2.0  # s a lane change takes
+
+# How SUMO moves the traffic (besides the network, trips, step length, seed and log).
+TRAFFIC_OPTIONS = (
+    "--no-step-log",
+    "true",
+    "--no-warnings",
+    "true",
+    "--ignore-route-errors",
+    "true",
+    "--time-to-teleport",
+    "90",
+    "--pedestrian.striping.jamtime",
+    "60",
+    "--collision.action",
+    "warn",
+    "--collision.check-junctions",
+    "false",
+    # Lane changes take LANE_CHANGE_S instead of one step: no 3 m sideways jumps
+    # of an agent, or of the camera, between two frames.
+    "--lanechange.duration",
+    f"{LANE_CHANGE_S}",
+    # Persons in junction walking areas follow paths drawn with 20 points (not 4),
+    # in stripes 1 m wide (not 0.64): with the defaults they switch paths and stripes
+    # by up to 3 m in one step; with these, 20x fewer steps exceed 3 m/s.
+    "--pedestrian.striping.walkingarea-detail",
+    "20",
+    "--pedestrian.striping.stripe-width",
+    "1.0",
+)
 
 
 def _vtypes_xml() -> str:
