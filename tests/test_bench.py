@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).parents[1]
@@ -97,3 +98,52 @@ def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(monkeypa
         lo, hi = map(float, re.search(r"wall ([\d.]+)-([\d.]+)", " ".join(ln)).groups())
         assert lo <= float(ln[2]) <= hi  # the median lies within the range of the rounds
         assert ln[-4:-2] == ["of", "4"]  # every scene counted
+
+
+def test_bench_motion_figures_match_a_track_worked_out_by_hand(tmp_path, monkeypatch):
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    monkeypatch.syspath_prepend(str(ROOT))
+    from bench.bench_motion import motion
+
+    # A car at 5 m/s for 10 frames, then 7 m/s (x = 0.5 f, then 5 + 0.7 (f - 10)); a walker
+    # at 1.5 m/s; in scene 1, far away, a walker with the same id, whose frames go on from
+    # the first's (sorted, its rows follow the first's): the two must not be joined.
+    f = np.arange(30)
+    car = np.where(f <= 10, 0.5 * f, 5 + 0.7 * (f - 10))
+    rows = {"scene_id": [], "agent_id": [], "agent_type": [], "frame": [], "x": [], "y": []}
+    for sid, aid, kind, xs, f0 in [(0, "v", "vehicle", car, 0),
+                                   (0, "p", "pedestrian", 0.15 * f, 0),
+                                   (1, "p", "pedestrian", 500 + 0.15 * f, 30)]:  # fmt: skip
+        rows["scene_id"] += [sid] * 30
+        rows["agent_id"] += [aid] * 30
+        rows["agent_type"] += [kind] * 30
+        rows["frame"] += (f0 + f).tolist()
+        rows["x"] += xs.tolist()
+        rows["y"] += [0.0] * 30
+    (tmp_path / "tracks").mkdir()
+    pq.write_table(pa.table(rows), tmp_path / "tracks" / "part-00000.parquet")
+    (tmp_path / "manifest.json").write_text(json.dumps({"config": {"fps": 10.0}}))
+    m = motion(tmp_path)
+    assert m["ped_median"] == pytest.approx(1.5) and m["ped_over3"] == 0.0
+    assert m["veh_median"] == pytest.approx(7.0) and m["veh_stopped"] == 0.0
+    # speeds 5 (frames 0-9) then 7: one jump of 20 m/s^2 among 28 changes; p99 at 26.73 of 27
+    assert m["acc_p99"] == pytest.approx(0.73 * 20.0)
+    # |next second's metres - this second's| = 2 - 0.2 k for starts k = 0..9; p99 at 8.91 of 9
+    assert m["acc1_p99"] == pytest.approx(1.8 + 0.91 * 0.2)
+
+
+def test_bench_motion_prints_one_row_per_step_setting():
+    proc = subprocess.run(
+        [sys.executable, "bench/bench_motion.py", "--steps", "1", "2", "--",
+         "--n", "2", "--workers", "1", "--frames", "40", "--scenes-per-sim", "2",
+         "--warmup", "20", "--t-obs", "10", "--t-pred", "10"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rows = [ln.split() for ln in proc.stdout.splitlines() if re.match(r"^\s*\d+\s+[\d.]+\s", ln)]
+    assert [r[0] for r in rows] == ["1", "2"] and all(len(r) == 10 for r in rows)
+    assert all(0.5 < float(r[1]) < 2.5 for r in rows)  # walkers' median speed, m/s
