@@ -147,3 +147,16 @@ def test_bench_motion_prints_one_row_per_step_setting():
     rows = [ln.split() for ln in proc.stdout.splitlines() if re.match(r"^\s*\d+\s+[\d.]+\s", ln)]
     assert [r[0] for r in rows] == ["1", "2"] and all(len(r) == 10 for r in rows)
     assert all(0.5 < float(r[1]) < 2.5 for r in rows)  # walkers' median speed, m/s
+
+
+def test_bench_warmup_counts_the_agents_at_each_simulated_time():
+    proc = subprocess.run(
+        [sys.executable, "bench/bench_warmup.py", "--egos", "2", "--frames-per-step", "2",
+         "--until", "40", "--every", "20"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rows = [ln.split() for ln in proc.stdout.splitlines() if re.match(r"^\s*\d+\s+\d+\s+\d+$", ln)]
+    assert [r[0] for r in rows] == ["0", "20", "40"]
+    assert rows[0][1:] == ["0", "0"]  # nothing has departed before the first step
+    assert int(rows[-1][1]) >= 2 and int(rows[-1][2]) > 0  # the two camera cars, the crowd
