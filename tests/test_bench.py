@@ -83,20 +83,20 @@ def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(monkeypa
     assert rounds([1, 4, 8], 3) == [1, 4, 8, 4, 8, 1, 8, 1, 4]
     assert rounds([2], 2) == [2, 2]
     proc = subprocess.run(
-        [sys.executable, "bench/bench_egos.py", "--egos", "1", "2", "--steps", "1", "2",
-         "--repeats", "2", "--",
+        [sys.executable, "bench/bench_egos.py", "--egos", "1", "2", "--steps", "2",
+         "--warmups", "5", "3", "--repeats", "2", "--",
          "--n", "4", "--workers", "1", "--frames", "40", "--scenes-per-sim", "2",
          "--warmup", "5", "--t-obs", "10", "--t-pred", "10"],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    row = re.compile(r"^\s*\d+\s+\d+\s+[\d.]+\s+[\d.]+\s")  # K, S, wall s, CPU s, ...
+    row = re.compile(r"^\s*\d+\s+\d+\s+\d+\s+[\d.]+\s+[\d.]+\s")  # K, S, W, wall, CPU, ...
     lines = [ln.split() for ln in proc.stdout.splitlines() if row.match(ln)]
-    # one line a (K, S), after both rounds
-    assert [ln[:2] for ln in lines] == [["1", "1"], ["1", "2"], ["2", "1"], ["2", "2"]]
+    # one line a (K, S, W), after both rounds
+    assert [ln[:3] for ln in lines] == [[k, "2", w] for k in ("1", "2") for w in ("5", "3")]
     for ln in lines:
         lo, hi = map(float, re.search(r"wall ([\d.]+)-([\d.]+)", " ".join(ln)).groups())
-        assert lo <= float(ln[2]) <= hi  # the median lies within the range of the rounds
+        assert lo <= float(ln[3]) <= hi  # the median lies within the range of the rounds
         assert ln[-4:-2] == ["of", "4"]  # every scene counted
 
 
