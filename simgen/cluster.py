@@ -52,9 +52,16 @@ def run_serial(
 _queue: Any = None  # in a pool worker: the queue its scenes are reported to
 
 
-def _pool_init(queue: Any) -> None:
+def _pool_init(queue: Any, preload: str | None = None) -> None:
+    """A pool worker's start: keep the progress queue, import the task's module."""
     global _queue
     _queue = queue
+    if preload:
+        importlib.import_module(preload)
+
+
+def _started() -> None:
+    """Nothing: submitted to make the pool start its workers."""
 
 
 def _pool_task(task: Task, cfg_dict: dict, chunk: int, out: str) -> dict[str, Any]:
@@ -69,20 +76,25 @@ def run_pool(
     tick: Tick,
     finish: Finish,
     workers: int,
+    before: Callable[[], None] | None = None,
 ) -> None:
-    """Run the chunks in ``workers`` spawned processes. Progress comes back through a
+    """Run the chunks in ``workers`` spawned processes; ``before()`` runs in this process
+    once the workers are starting (they import the task's module meanwhile: the run's map
+    is built while they do). Progress comes back through a
     ``multiprocessing`` queue handed to each worker at its start, whose ``put`` does not
     wait (a manager's queue, which could travel with each call, makes every ``put`` a round
     trip to the manager process: one measurement on the loaded 2-core machine, 19.5 s
     against 14.2 s for a 20-scene chunk)."""
     ctx = get_context("spawn")
     queue = ctx.Queue()
+    n = min(workers, len(todo))
     with ProcessPoolExecutor(
-        max_workers=min(workers, len(todo)),
-        mp_context=ctx,
-        initializer=_pool_init,
-        initargs=(queue,),
+        max_workers=n, mp_context=ctx, initializer=_pool_init, initargs=(queue, task.__module__)
     ) as pool:
+        if before is not None:
+            for _ in range(n):  # each submit starts a worker while none is idle
+                pool.submit(_started)
+            before()
         pending = {pool.submit(_pool_task, task, cfg_dict, c, out) for c in todo}
         while pending:
             finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)

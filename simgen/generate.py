@@ -311,14 +311,19 @@ def generate(
     header = prepare_out(out, cfg, map_dir_of(cfg), resume, overwrite, chunked=chunks is not None)
     done = verified_chunks(out, span)
     clean_partial(out, done, span, everything=chunks is None)
-    make_map(cfg, out)
     cache: dict[str, Any] = {}
 
     def add_usable(manifest: dict[str, Any]) -> None:
         manifest["usable"] = totals(manifest)["usable"]
 
-    update_manifest(out, header, add_usable, cache)
+    def prepare() -> None:
+        make_map(cfg, out)
+        update_manifest(out, header, add_usable, cache)
+
     todo = [c for c in span if c not in done]
+    pooled = ray is None and (workers or 1) > 1 and len(todo) > 1
+    if not pooled:
+        prepare()  # else the pool's workers start while it runs
     bar = tqdm(
         total=sum(len(cfg.chunk_scenes(c)) for c in span),
         initial=sum(len(cfg.chunk_scenes(c)) for c in done),
@@ -356,10 +361,10 @@ def generate(
             if started and progress:
                 bar.write(f"{what} in {seconds:.1f} s", file=sys.stderr)
             run_ray(task, cfg.to_dict(), todo, str(out.absolute()), tick, finish)
-        elif (workers or 1) == 1 or len(todo) <= 1:
+        elif not pooled:
             run_serial(task, cfg.to_dict(), todo, str(out), tick, finish)
         else:
-            run_pool(task, cfg.to_dict(), todo, str(out), tick, finish, workers)
+            run_pool(task, cfg.to_dict(), todo, str(out), tick, finish, workers, prepare)
     finally:
         bar.close()
         if started:
