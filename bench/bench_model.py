@@ -122,8 +122,8 @@ def scene_kind(
 
 
 def set_tag(sets: list[str] | None) -> str:
-    """The tag a test set generated with extra ``--set GROUP.FIELD=VALUE`` overrides gets
-    in its name (``--test-set``), so that it is kept apart from the plain one."""
+    """The tag a set generated with extra ``--set GROUP.FIELD=VALUE`` overrides gets in its
+    name (``--test-set``, ``--train-set``), so that it is kept apart from the plain one."""
     return "".join(f"-{kv.replace('=', '-')}" for kv in sets or [])
 
 
@@ -234,6 +234,12 @@ def main(argv: list[str] | None = None) -> int:
         help="a simgen --set override for the test set only (repeatable), e.g. "
         "map.kind=spider: cameras facing ways the training grid's never do",
     )  # fmt: skip
+    p.add_argument(
+        "--train-set", action="append", default=None, metavar="GROUP.FIELD=VALUE",
+        help="a simgen --set override for the training set only (repeatable), e.g. "
+        "traffic.frames_per_step=5: train on bulk scenes, test on exact ones; such datasets "
+        "and runs are kept apart",
+    )  # fmt: skip
     p.add_argument("--workers", type=int, default=2, help="generator processes")
     p.add_argument("--work", type=Path, default=ROOT / "data" / "bench-model", help="work folder")
     p.add_argument("--out", type=Path, default=None, help="write the table as CSV and JSON here")
@@ -252,14 +258,18 @@ def main(argv: list[str] | None = None) -> int:
     # runs on scenes of another length than the window's default are kept apart
     frames_tag = f"-f{frames}" if args.frames else ""
     cams, sets = scene_kind(args.preset, args.cameras, args.scenes_per_sim)
-    train_ds = args.work / f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}"
+    train_tag = set_tag(args.train_set)
+    train_ds = args.work / (
+        f"train-s{args.train_seed}-n{cfg['train_scenes']}-f{frames}{cams}{train_tag}"
+    )
     test_ds = args.work / (
         f"test-s{args.test_seed}-n{cfg['test_scenes']}-f{frames}{cams}{set_tag(args.test_set)}"
     )
     t = time.perf_counter()
     window = (cfg["t_obs"], cfg["t_pred"])
     test_sets = (*sets, *(args.test_set or []))
-    for ds, n, seed, extra in ((train_ds, cfg["train_scenes"], args.train_seed, sets),
+    train_sets = (*sets, *(args.train_set or []))
+    for ds, n, seed, extra in ((train_ds, cfg["train_scenes"], args.train_seed, train_sets),
                                (test_ds, cfg["test_scenes"], args.test_seed, test_sets)):  # fmt: skip
         generate(ds, n, seed, args.workers, frames, window, extra, args.preset, args.scenes_per_sim)
     print(f"datasets ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
@@ -270,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for seed in range(args.seeds):
             tag = f"{cfg['t_obs']}-{cfg['epochs']}-n{cfg['train_scenes']}{cams}{truth_tag}"
-            tag += frames_tag
+            tag += frames_tag + train_tag
             tag += "-rot" if args.rotate else ""
             run = args.work / "runs" / f"{name}-{tag}-seed{seed}"
             t = time.perf_counter()

@@ -68,6 +68,23 @@ def test_test_set_overrides_reach_the_test_set_only_and_name_it_apart(tmp_path, 
     assert set_tag(None) == "" and set_tag(["a.b=1"]) == "-a.b-1"
 
 
+def test_train_set_overrides_reach_the_training_set_only_and_keep_its_runs_apart(
+    tmp_path, monkeypatch
+):
+    made, trained = [], []
+    monkeypatch.setattr(bm, "generate", lambda out, n, seed, *a: made.append((out.name, a)))
+    monkeypatch.setattr(bm, "train_main", lambda argv: trained.append(argv) or 7)
+    argv = ["--quick", "--models", "ost", "--work", str(tmp_path),
+            "--train-set", "traffic.frames_per_step=5"]  # fmt: skip
+    assert bm.main(argv) == 7
+    (train, a0), (test, a1) = made
+    assert a0[3][-1] == "traffic.frames_per_step=5" and "traffic.frames_per_step=5" not in a1[3]
+    assert train.endswith("-traffic.frames_per_step-5") and "frames_per_step" not in test
+    assert "--data" in trained[0] and trained[0][trained[0].index("--data") + 1].endswith(train)
+    run = trained[0][trained[0].index("--out") + 1]
+    assert run.endswith("-traffic.frames_per_step-5-seed0")  # not the plain run's folder
+
+
 def test_frames_picks_the_scenes_and_keeps_the_runs_apart(tmp_path, monkeypatch):
     made, trained = [], []
     monkeypatch.setattr(bm, "generate", lambda out, n, seed, *a: made.append((out.name, a[1])))
