@@ -20,7 +20,9 @@ import importlib.util
 import itertools
 import logging
 import os
+import signal
 import socket
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -52,10 +54,14 @@ def run_serial(
 _queue: Any = None  # in a pool worker: the queue its scenes are reported to
 
 
-def _pool_init(queue: Any, preload: str | None = None) -> None:
-    """A pool worker's start: keep the progress queue, import the task's module."""
+def _pool_init(queue: Any, preload: str | None = None, ctrl_c: bool = True) -> None:
+    """A pool worker's start: keep the progress queue, take Ctrl-C again (``ctrl_c``; it
+    was spawned with SIGINT ignored, so that a Ctrl-C while it started printed no
+    traceback), import the task's module."""
     global _queue
     _queue = queue
+    if ctrl_c:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if preload:
         importlib.import_module(preload)
 
@@ -88,12 +94,21 @@ def run_pool(
     ctx = get_context("spawn")
     queue = ctx.Queue()
     n = min(workers, len(todo))
-    with ProcessPoolExecutor(
-        max_workers=n, mp_context=ctx, initializer=_pool_init, initargs=(queue, task.__module__)
-    ) as pool:
-        if before is not None:
+    main = threading.current_thread() is threading.main_thread()
+    ctrl_c = main and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+    pool = ProcessPoolExecutor(
+        max_workers=n, mp_context=ctx, initializer=_pool_init,
+        initargs=(queue, task.__module__, ctrl_c),
+    )  # fmt: skip
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
             for _ in range(n):  # each submit starts a worker while none is idle
                 pool.submit(_started)
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
+        if before is not None:
             before()
         pending = {pool.submit(_pool_task, task, cfg_dict, c, out) for c in todo}
         while pending:
@@ -105,6 +120,12 @@ def run_pool(
                     break
             for fut in finished:
                 finish(fut.result())
+    except BaseException:
+        # Ctrl-C or a chunk's error: the chunks not started are not run (the running ones
+        # stop on their own Ctrl-C, or finish); the shards written so far are kept.
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     queue.close()
 
 

@@ -103,10 +103,13 @@ def popen_generate(args: list[str]) -> subprocess.Popen:
     )
 
 
-def kill_after_first_shard(proc: subprocess.Popen, out: Path, timeout: float) -> list[int]:
-    """Watch ``out``'s manifest while ``proc`` (from :func:`popen_generate`) runs, and SIGKILL
-    its session as soon as the manifest lists a shard but is not complete; the chunks listed
-    then ([] if the run ended or ``timeout`` seconds passed first). Waits for ``proc``."""
+def kill_after_first_shard(
+    proc: subprocess.Popen, out: Path, timeout: float, sig: int = signal.SIGKILL
+) -> list[int]:
+    """Watch ``out``'s manifest while ``proc`` (from :func:`popen_generate`) runs, and send
+    its session ``sig`` (SIGKILL; SIGINT is a terminal's Ctrl-C) as soon as the manifest lists
+    a shard but is not complete; the chunks listed then ([] if the run ended or ``timeout``
+    seconds passed first). Waits for ``proc``; its stderr is then ``proc.stderr_text``."""
     listed, deadline = [], time.monotonic() + timeout
     try:
         while proc.poll() is None and time.monotonic() < deadline:
@@ -115,14 +118,14 @@ def kill_after_first_shard(proc: subprocess.Popen, out: Path, timeout: float) ->
             except (FileNotFoundError, json.JSONDecodeError):
                 m = {"shards": [], "complete": False}
             if m["shards"] and not m["complete"]:
-                os.killpg(proc.pid, signal.SIGKILL)
+                os.killpg(proc.pid, sig)
                 listed = [r["chunk"] for r in m["shards"]]
                 break
             time.sleep(0.005)
     finally:
         if proc.poll() is None and not listed:
             os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate(timeout=30)
+        proc.stderr_text = proc.communicate(timeout=60)[1]
     return listed
 
 

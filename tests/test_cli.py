@@ -175,6 +175,25 @@ def test_sigkill_then_resume_equals_uninterrupted(uninterrupted, tmp_path, worke
 
 
 @pytest.mark.slow
+def test_ctrl_c_cancels_the_chunks_not_started_and_resume_finishes_the_same(tmp_path):
+    flags = ["--n", "40", "--frames", "30", "--scenes-per-sim", "2", "--warmup", "10",
+             "--seed", "4", "--quiet", "--workers", "2"]  # fmt: skip
+    out, ref = tmp_path / "ds", tmp_path / "ref"
+    proc = popen_generate([*flags, "--out", out])
+    assert kill_after_first_shard(proc, out, 120, signal.SIGINT), "the run ended first"
+    assert proc.returncode == 130, proc.stderr_text
+    assert proc.stderr_text.strip() == "interrupted: completed shards are kept; rerun with --resume"
+    m = json.loads((out / "manifest.json").read_text())
+    # the running chunks stop or finish, the 20 - 2 others are not started (a few queued
+    # at the workers may still run)
+    assert not m["complete"] and len(m["shards"]) <= 8
+    assert not leftover_tmp(out)
+    run_generate([*flags, "--out", out, "--resume"], timeout=300)
+    run_generate([*flags, "--out", ref], timeout=300)
+    assert_same_dataset(ref, out)
+
+
+@pytest.mark.slow
 def test_resume_repairs_truncated_shard(tiny_dataset, tmp_path):
     ds = tmp_path / "ds"
     shutil.copytree(tiny_dataset, ds)

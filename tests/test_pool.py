@@ -1,6 +1,8 @@
 """The process pool of ``--workers``: its workers start while the parent builds the map."""
 
 import multiprocessing
+import time
+from pathlib import Path
 
 import pytest
 
@@ -11,6 +13,22 @@ from simgen.errors import SimgenError
 def square(cfg: dict, chunk: int, out: str, progress) -> dict:
     progress.put(chunk)
     return {"chunk": chunk, "value": chunk * chunk}
+
+
+def fail_first(cfg: dict, chunk: int, out: str, progress) -> dict:
+    if chunk == 0:
+        raise SimgenError("chunk 0 failed")
+    time.sleep(0.2)
+    (Path(out) / f"done-{chunk}").touch()
+    return {"chunk": chunk}
+
+
+def test_a_failing_chunk_cancels_the_chunks_not_started(tmp_path):
+    with pytest.raises(SimgenError, match="chunk 0 failed"):
+        run_pool(fail_first, {}, range(20), str(tmp_path), lambda c, _: None, lambda r: None, 2)
+    # the other worker's chunk and those already queued may finish; the rest never start
+    assert len(list(tmp_path.glob("done-*"))) <= 5
+    assert not multiprocessing.active_children()
 
 
 def test_the_workers_are_starting_when_before_runs_and_every_chunk_comes_back():
