@@ -164,3 +164,18 @@ def test_a_dataset_stepped_every_other_frame_is_whole_and_the_same_on_any_worker
             )
             checked += 1
     assert checked > 50
+
+
+def test_a_batch_without_agents_still_has_every_frame():
+    empty = FrameBatch(
+        time=np.array([1.0, 1.2]),
+        frame=np.zeros(0, np.int64),
+        agent=np.zeros(0, np.int64),
+        ids=[],
+        xy=np.zeros((0, 2)),
+        heading=np.zeros(0),
+        ego=np.full((2, 4), np.nan),
+    )
+    got = fill_frames(empty, 2, 3, 0.1)
+    np.testing.assert_allclose(got.time, [1.0, 1.1, 1.2])
+    assert len(got.frame) == 0 and got.xy.shape == (0, 2) and got.ego.shape == (3, 4)
