@@ -45,6 +45,19 @@ def sumo_backend(
     )
 
 
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory) -> Path:
+    """The default grid map (net and buildings), built once per test module."""
+    from dataclasses import asdict
+
+    from simgen.backends.sumo_map import build_map, map_name
+    from simgen.config import BuildingConfig, MapConfig
+
+    cfg = MapConfig()
+    d = tmp_path_factory.mktemp("map") / map_name(**asdict(cfg))
+    return build_map(d, 0, **asdict(cfg), buildings=asdict(BuildingConfig()))
+
+
 # The flags of ``tiny_dataset`` (add ``--out``); 4 scenes in 2 chunks.
 TINY_FLAGS = [
     "--n",

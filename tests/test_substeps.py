@@ -74,18 +74,6 @@ def test_frames_past_the_last_one_are_dropped_and_one_frame_a_step_is_left_alone
     np.testing.assert_allclose(thirds.xy[a][:4, 0], [0.0, 2 / 3, 4 / 3, 2.0])
 
 
-@pytest.fixture(scope="module")
-def grid(tmp_path_factory):
-    from dataclasses import asdict
-
-    from simgen.backends.sumo_map import build_map, map_name
-    from simgen.config import BuildingConfig, MapConfig
-
-    cfg = MapConfig()
-    d = tmp_path_factory.mktemp("map") / map_name(**asdict(cfg))
-    return build_map(d, 0, **asdict(cfg), buildings=asdict(BuildingConfig()))
-
-
 def test_sumo_stepped_every_other_frame_reports_its_steps_and_the_midpoints(grid):
     import libsumo
 

@@ -6,17 +6,10 @@ import numpy as np
 import pytest
 from conftest import sumo_backend
 
-from simgen.backends.sumo_map import build_map, map_name
+from simgen.backends.sumo_map import build_map
 from simgen.config import BuildingConfig, MapConfig
 from simgen.errors import SimgenError
 from simgen.maps import load_buildings
-
-
-@pytest.fixture(scope="module")
-def grid(tmp_path_factory):
-    cfg = MapConfig()
-    d = tmp_path_factory.mktemp("map") / map_name(**asdict(cfg))
-    return build_map(d, 0, **asdict(cfg), buildings=asdict(BuildingConfig()))
 
 
 def test_second_simulation_in_one_process_is_refused(grid):
