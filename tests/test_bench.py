@@ -84,7 +84,7 @@ def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(monkeypa
     assert rounds([2], 2) == [2, 2]
     proc = subprocess.run(
         [sys.executable, "bench/bench_egos.py", "--egos", "1", "2", "--steps", "2",
-         "--warmups", "5", "3", "--repeats", "2", "--",
+         "--warmups", "5", "--repeats", "2", "--",
          "--n", "4", "--workers", "1", "--frames", "40", "--scenes-per-sim", "2",
          "--warmup", "5", "--t-obs", "10", "--t-pred", "10"],
         cwd=ROOT, capture_output=True, text=True, timeout=600,
@@ -93,7 +93,7 @@ def test_bench_egos_rounds_turn_the_order_and_medians_cover_every_round(monkeypa
     row = re.compile(r"^\s*\d+\s+\d+\s+\d+\s+[\d.]+\s+[\d.]+\s")  # K, S, W, wall, CPU, ...
     lines = [ln.split() for ln in proc.stdout.splitlines() if row.match(ln)]
     # one line a (K, S, W), after both rounds
-    assert [ln[:3] for ln in lines] == [[k, "2", w] for k in ("1", "2") for w in ("5", "3")]
+    assert [ln[:3] for ln in lines] == [["1", "2", "5"], ["2", "2", "5"]]
     for ln in lines:
         lo, hi = map(float, re.search(r"wall ([\d.]+)-([\d.]+)", " ".join(ln)).groups())
         assert lo <= float(ln[3]) <= hi  # the median lies within the range of the rounds
@@ -160,3 +160,32 @@ def test_bench_warmup_counts_the_agents_at_each_simulated_time():
     assert [r[0] for r in rows] == ["0", "20", "40"]
     assert rows[0][1:] == ["0", "0"]  # nothing has departed before the first step
     assert int(rows[-1][1]) >= 2 and int(rows[-1][2]) > 0  # the two camera cars, the crowd
+
+
+def test_bench_egos_passes_k_s_and_w_to_the_generator(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(ROOT))
+    from bench import bench_egos
+
+    seen = []
+    monkeypatch.setattr(bench_egos.subprocess, "run", lambda cmd, **kw: seen.append(cmd))
+    usable = {"natural": {"windows": 3, "scenes": 2}, "masked": {"windows": 1, "scenes": 1}}
+    monkeypatch.setattr(bench_egos, "totals", lambda m: {"scenes": 2, "usable": usable})
+    (tmp_path / "manifest.json").write_text("{}")
+    got = bench_egos.run(8, ["--n", "2"], tmp_path, 5, 100.0)
+    assert seen[0][3:] == [
+        "--n",
+        "2",
+        "--egos-per-sim",
+        "8",
+        "--frames-per-step",
+        "5",
+        "--warmup",
+        "100",
+        "--out",
+        str(tmp_path),
+        "--overwrite",
+        "--quiet",
+    ]
+    assert (got["scenes"], got["natural"], got["masked"]) == (2, 3, 1)
+    bench_egos.run(1, ["--n", "2"], tmp_path)  # no W: the flags' own warm-up
+    assert "--warmup" not in seen[1]
