@@ -158,8 +158,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--frames-per-step",
         type=int,
         default=None,
-        help="frames per SUMO step: 2 steps SUMO at twice the frame interval and "
-        "interpolates the frames between, about halving the simulation's cost (default 1)",
+        help="frames per SUMO step, 1 to 5: SUMO steps once every N frames and the frames "
+        "between are interpolated, for bulk data (faster; vehicles drive a little slower, "
+        "see the README) (default 1: every frame simulated)",
     )
     p.add_argument("--workers", type=int, default=None, help="worker processes (default 1)")
     p.add_argument(
