@@ -28,6 +28,7 @@ from simgen.backends.sumo import SumoBackend
 from simgen.backends.sumo_map import read_net
 from simgen.build import build_scene
 from simgen.config import CameraConfig, GeneratorConfig
+from simgen.dataset.files import sim_dir_prefix
 from simgen.errors import SimgenError
 from simgen.maps import MapInfo
 from simgen.scene import Scene
@@ -147,6 +148,7 @@ def make_backend(
         ego_kind=t.ego_kind,
         focus=focus,
         work_dir=work_dir,
+        work_prefix=sim_dir_prefix(chunk),
         egos=t.egos_per_sim,
         every=t.frames_per_step,
     )

@@ -24,9 +24,11 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from multiprocessing import get_context
+from contextlib import contextmanager
+from multiprocessing import active_children, get_context
+from multiprocessing.process import BaseProcess
 from queue import Empty
 from typing import Any
 
@@ -54,14 +56,12 @@ def run_serial(
 _queue: Any = None  # in a pool worker: the queue its scenes are reported to
 
 
-def _pool_init(queue: Any, preload: str | None = None, ctrl_c: bool = True) -> None:
-    """A pool worker's start: keep the progress queue, take Ctrl-C again (``ctrl_c``; it
-    was spawned with SIGINT ignored, so that a Ctrl-C while it started printed no
-    traceback), import the task's module."""
+def _pool_init(queue: Any, preload: str | None = None) -> None:
+    """A pool worker's start: keep the progress queue, import the task's module. The worker
+    was spawned with SIGINT ignored and keeps ignoring it: a Ctrl-C is the parent's, which
+    stops the workers itself (:func:`_stop`)."""
     global _queue
     _queue = queue
-    if ctrl_c:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
     if preload:
         importlib.import_module(preload)
 
@@ -72,6 +72,33 @@ def _started() -> None:
 
 def _pool_task(task: Task, cfg_dict: dict, chunk: int, out: str) -> dict[str, Any]:
     return task(cfg_dict, chunk, out, _queue)
+
+
+@contextmanager
+def _sigint(handler: Any) -> Iterator[None]:
+    """SIGINT handled by ``handler`` (a function, or ``signal.SIG_IGN``) within; left as it is
+    outside the main thread (which alone receives signals) and where SIGINT is ignored
+    already (a background job)."""
+    main = threading.current_thread() is threading.main_thread()
+    if not main or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _stop(pool: ProcessPoolExecutor, workers: Sequence[BaseProcess]) -> None:
+    """Cancel the chunks not started and end the running ones (their shards, unfinished,
+    are not in the manifest, so ``--resume`` runs them again). The pool's manager thread
+    reaps the ended workers (a second ``join`` here would race it for their exit status). A
+    second Ctrl-C meanwhile is ignored."""
+    with _sigint(signal.SIG_IGN):
+        for proc in workers:
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_pool(
@@ -90,43 +117,52 @@ def run_pool(
     ``multiprocessing`` queue handed to each worker at its start, whose ``put`` does not
     wait (a manager's queue, which could travel with each call, makes every ``put`` a round
     trip to the manager process: one measurement on the loaded 2-core machine, 19.5 s
-    against 14.2 s for a 20-scene chunk)."""
+    against 14.2 s for a 20-scene chunk).
+
+    A Ctrl-C or a chunk's error stops the run: the chunks not started are cancelled, the
+    running ones are ended, and the records handed to ``finish`` so far stand. The workers
+    ignore SIGINT. While the chunks run, a Ctrl-C is only noted, and raised as
+    :class:`KeyboardInterrupt` between two waits: raised inside ``wait()`` it can leave a
+    future's lock held, on which the pool's manager thread then blocks for ever."""
     ctx = get_context("spawn")
     queue = ctx.Queue()
     n = min(workers, len(todo))
-    main = threading.current_thread() is threading.main_thread()
-    ctrl_c = main and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+    others = set(active_children())
     pool = ProcessPoolExecutor(
-        max_workers=n, mp_context=ctx, initializer=_pool_init,
-        initargs=(queue, task.__module__, ctrl_c),
-    )  # fmt: skip
+        max_workers=n, mp_context=ctx, initializer=_pool_init, initargs=(queue, task.__module__)
+    )
+    interrupted: list[int] = []
     try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-        try:
+        with _sigint(signal.SIG_IGN):  # a worker inherits it (each submit may start one)
             for _ in range(n):  # each submit starts a worker while none is idle
                 pool.submit(_started)
-        finally:
-            if main:
-                signal.signal(signal.SIGINT, previous)
         if before is not None:
             before()
-        pending = {pool.submit(_pool_task, task, cfg_dict, c, out) for c in todo}
-        while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while True:
-                try:
-                    tick(queue.get_nowait(), None)
-                except Empty:
-                    break
-            for fut in finished:
-                finish(fut.result())
+        with _sigint(signal.SIG_IGN):
+            pending = {pool.submit(_pool_task, task, cfg_dict, c, out) for c in todo}
+        with _sigint(lambda signum, frame: interrupted.append(signum)):
+            while pending and not interrupted:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(queue, tick)
+                for fut in finished:
+                    finish(fut.result())
+        if interrupted:
+            raise KeyboardInterrupt
     except BaseException:
-        # Ctrl-C or a chunk's error: the chunks not started are not run (the running ones
-        # stop on their own Ctrl-C, or finish); the shards written so far are kept.
-        pool.shutdown(wait=True, cancel_futures=True)
+        _stop(pool, [p for p in active_children() if p not in others])
         raise
     pool.shutdown(wait=True)
+    _drain(queue, tick)  # a worker's last puts may come after its result; it has exited now
     queue.close()
+
+
+def _drain(queue: Any, tick: Tick) -> None:
+    """Hand each chunk index waiting in the progress ``queue`` to ``tick``."""
+    while True:
+        try:
+            tick(queue.get_nowait(), None)
+        except Empty:
+            return
 
 
 def parse_chunks(text: str | None, n_chunks: int) -> range | None:

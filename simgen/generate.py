@@ -353,7 +353,7 @@ def generate(
         bar.update(len(record["scene_ids"]) - reported[record["chunk"]])
         reported[record["chunk"]] = len(record["scene_ids"])
 
-    started = False
+    started = stopped = False
     try:
         if ray is not None and todo:
             started, seconds, what = start_ray(ray)
@@ -366,6 +366,9 @@ def generate(
             run_serial(task, cfg.to_dict(), todo, str(out), tick, finish)
         else:
             run_pool(task, cfg.to_dict(), todo, str(out), tick, finish, workers, prepare)
+    except BaseException:
+        stopped = True
+        raise
     finally:
         bar.close()
         if started:
@@ -373,6 +376,8 @@ def generate(
 
             ray_module.shutdown()
         manifest = update_manifest(out, header, add_usable, cache)  # also after an error
+        if stopped:  # the simulation folders and half-written shards of ended workers
+            clean_partial(out, {r["chunk"] for r in manifest["shards"]}, span, everything=False)
     return manifest
 
 

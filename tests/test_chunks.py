@@ -61,17 +61,22 @@ def test_a_call_deletes_only_its_own_chunks_files(two_calls, tmp_path):
     shutil.copytree(two_calls[0], ds)
     mine = ds / "tracks" / ".part-00000.parquet.tmp"  # what a killed call of chunk 0 left
     theirs = ds / "tracks" / ".part-00002.parquet.tmp"  # another call writing chunk 2 now
-    sim = ds / ".tmp-sumo-x"  # another call's simulation
+    sim = ds / ".tmp-sumo-x"  # no chunk's: left alone
+    my_sim = ds / ".tmp-sumo-00000-k1ll3d"  # the simulation folder of a killed chunk 0
+    their_sim = ds / ".tmp-sumo-00002-runs"  # another call simulating chunk 2 now
     for f in (mine, theirs):
         f.write_bytes(b"half")
-    sim.mkdir()
-    (ds / "records" / "chunk-00000.json").unlink()  # chunk 0 is to be made again
+    for d in (sim, my_sim, their_sim):
+        (d / "log").mkdir(parents=True)
+    (ds / "tracks" / "part-00000.parquet").write_bytes(b"torn")  # chunk 0 is to be made again
     before = {c: (ds / "tracks" / f"part-{c:05d}.parquet").stat().st_ino for c in (1, 2)}
     run_generate([*FLAGS, "--out", ds, "--chunks", "0:1", "--quiet"])
     assert not mine.exists() and theirs.exists() and sim.is_dir()
+    assert not my_sim.exists() and their_sim.is_dir()
     assert {c: (ds / "tracks" / f"part-{c:05d}.parquet").stat().st_ino for c in (1, 2)} == before
     theirs.unlink()
-    sim.rmdir()
+    for d in (sim, their_sim):
+        shutil.rmtree(d)
     same, lines = compare_datasets(two_calls[0], ds)
     assert same, "\n".join(lines)
 

@@ -184,8 +184,8 @@ def test_ctrl_c_cancels_the_chunks_not_started_and_resume_finishes_the_same(tmp_
     assert proc.returncode == 130, proc.stderr_text
     assert proc.stderr_text.strip() == "interrupted: completed shards are kept; rerun with --resume"
     m = json.loads((out / "manifest.json").read_text())
-    # the running chunks stop or finish, the 20 - 2 others are not started (a few queued
-    # at the workers may still run)
+    # the running chunks are ended and the others never start (a few may finish between
+    # the Ctrl-C and the parent's next look)
     assert not m["complete"] and len(m["shards"]) <= 8
     assert not leftover_tmp(out)
     run_generate([*flags, "--out", out, "--resume"], timeout=300)

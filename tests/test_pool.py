@@ -1,11 +1,16 @@
-"""The process pool of ``--workers``: its workers start while the parent builds the map."""
+"""The process pool of ``--workers``: its workers start while the parent builds the map, and
+a Ctrl-C or an error stops it."""
 
 import multiprocessing
+import os
+import signal
 import time
+from concurrent.futures import wait
 from pathlib import Path
 
 import pytest
 
+from simgen import cluster
 from simgen.cluster import run_pool
 from simgen.errors import SimgenError
 
@@ -53,3 +58,45 @@ def test_an_error_in_before_stops_the_pool_and_leaves_no_worker():
     with pytest.raises(SimgenError, match="no map"):
         run_pool(square, {}, [0, 1], "out", lambda c, _: None, results.append, 2, before)
     assert results == [] and not multiprocessing.active_children()
+
+
+def sigint_ignored(cfg: dict, chunk: int, out: str, progress) -> dict:
+    return {"chunk": chunk, "ignored": signal.getsignal(signal.SIGINT) is signal.SIG_IGN}
+
+
+def test_the_workers_ignore_ctrl_c_which_is_the_parents():
+    results = []
+    run_pool(sigint_ignored, {}, [0, 1], "out", lambda c, _: None, results.append, 2)
+    assert [r["ignored"] for r in results] == [True, True]
+
+
+def slow(cfg: dict, chunk: int, out: str, progress) -> dict:
+    time.sleep(1.5)
+    (Path(out) / f"done-{chunk}").touch()
+    return {"chunk": chunk}
+
+
+def test_a_ctrl_c_while_waiting_is_raised_between_waits_and_stops_the_workers(
+    tmp_path, monkeypatch
+):
+    """Raised inside ``wait()``, a KeyboardInterrupt can leave a future's lock held and the
+    pool's manager thread blocked on it for ever (the run never ends): here SIGINT arrives
+    inside the first wait, which must run to its end."""
+    calls = []
+
+    def wait_with_ctrl_c(fs, timeout=None, return_when=None):
+        if not calls:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the signal's Python handler runs meanwhile
+        calls.append("returned")
+        return wait(fs, timeout, return_when)
+
+    monkeypatch.setattr(cluster, "wait", wait_with_ctrl_c)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_pool(slow, {}, range(40), str(tmp_path), lambda c, _: None, lambda r: None, 2)
+    assert calls == ["returned"]  # the interrupt came after the wait, and no wait followed
+    assert time.monotonic() - t0 < 10
+    assert not multiprocessing.active_children()  # the running chunks were ended, not waited for
+    assert not list(tmp_path.glob("done-*"))
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

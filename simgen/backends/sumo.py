@@ -83,8 +83,8 @@ class SumoBackend:
         every: frames per SUMO step (step length ``every * dt``; :mod:`.substeps`).
         egos: the cameras: egos in the simulation (with ``ego``), each with its own focus
             traffic, or fixed cameras (one batch each from :meth:`record_egos`).
-        work_dir: where the trip file and SUMO's log go (a ``.tmp-sumo-*`` folder, removed
-            on close; the system temp folder if None).
+        work_dir: where the trip file and SUMO's log go (a folder named ``work_prefix``
+            and a random suffix, removed on close; in the system temp folder if None).
     """
 
     def __init__(
@@ -102,11 +102,13 @@ class SumoBackend:
         ego_kind: str = "vehicle",
         focus: dict[str, Any] | None = None,
         work_dir: Path | None = None,
+        work_prefix: str = ".tmp-sumo-",
         egos: int = 1,
         every: int = 1,
     ):
         self.net_file = Path(net_file)
         self.work_dir = work_dir
+        self.work_prefix = work_prefix
         self.traffic = {
             "vehicle_rate": vehicle_rate,
             "pedestrian_rate": pedestrian_rate,
@@ -146,7 +148,7 @@ class SumoBackend:
         sumo_home()
         import libsumo
 
-        self._tmp = tempfile.TemporaryDirectory(prefix=".tmp-sumo-", dir=self.work_dir)
+        self._tmp = tempfile.TemporaryDirectory(prefix=self.work_prefix, dir=self.work_dir)
         trips = Path(self._tmp.name) / "trips.rou.xml"
         write_trips(trips, self.net_file, self.duration, self.rng, **self.traffic)
         args = [

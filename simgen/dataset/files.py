@@ -176,6 +176,23 @@ def shard_name(chunk: int) -> str:
     return f"part-{chunk:05d}.parquet"
 
 
+def sim_dir_prefix(chunk: int) -> str:
+    """The name prefix of chunk ``chunk``'s simulation folder in the dataset (SUMO's trips
+    and log; removed when the simulation ends, and by ``clean_partial`` if its worker was
+    killed)."""
+    return f".tmp-sumo-{chunk:05d}-"
+
+
+def sim_dir_chunk(name: str) -> int | None:
+    """The chunk whose simulation folder is named ``name`` (see :func:`sim_dir_prefix`), or
+    None for another name."""
+    m = _SIM_DIR.match(name)
+    return int(m.group(1)) if m else None
+
+
+_SIM_DIR = re.compile(r"^\.tmp-sumo-(\d{5,})-")
+
+
 _CHUNK_OF = re.compile(r"^\.?(?:part|chunk)-(\d+)\.")
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from simgen import __version__
 from simgen.config import GeneratorConfig
-from simgen.dataset.files import chunk_of, sha256, shard_name, write_json_atomic
+from simgen.dataset.files import chunk_of, sha256, shard_name, sim_dir_chunk, write_json_atomic
 from simgen.dataset.manifest import (
     FORMAT,
     FORMAT_VERSION,
@@ -166,9 +166,10 @@ def verified_chunks(out: Path, span: range) -> set[int]:
 
 
 def clean_partial(out: Path, keep: set[int], span: range, everything: bool = True) -> None:
-    """Remove temporary files, and shards and records that no kept record lists, of the
-    chunks in ``span``; with ``everything`` also files of no chunk and the temporary folders
-    of map builds and simulations (only safe when no other call works on ``out``)."""
+    """Remove the temporary files and simulation folders of the chunks in ``span``, and their
+    shards and records that no kept record lists; with ``everything`` also files of no chunk
+    and every temporary folder of map builds and simulations (only safe when no other call
+    works on ``out``)."""
     names = {shard_name(c) for c in keep}
     for folder in (*(out / t for t in TABLES), out / RECORDS):
         if not folder.is_dir():
@@ -185,6 +186,10 @@ def clean_partial(out: Path, keep: set[int], span: range, everything: bool = Tru
                 gone = f.name not in names
             if gone:
                 f.unlink()
+    for f in out.glob(".tmp-sumo-*") if out.is_dir() else ():
+        chunk = sim_dir_chunk(f.name)
+        if chunk is not None and chunk in span:  # no simulation of this call's is running
+            shutil.rmtree(f, ignore_errors=True)
     if everything:
         # build_map's temporary folders live in maps/ (an interrupted map build leaves one),
         # the simulations' in out; so do interrupted manifest writes.
