@@ -103,8 +103,14 @@ def run_generate(
     return proc
 
 
+def _ctrl_c_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def popen_generate(args: list[str]) -> subprocess.Popen:
-    """Start ``python -m simgen.generate ARGS`` in its own session (kill it with os.killpg)."""
+    """Start ``python -m simgen.generate ARGS`` in its own session (kill it with os.killpg),
+    taking Ctrl-C (SIGINT) as from a terminal even when the tests run as a background job,
+    which ignores it (and so would the child)."""
     return subprocess.Popen(
         [sys.executable, "-m", "simgen.generate", *map(str, args)],
         cwd=ROOT,
@@ -113,6 +119,7 @@ def popen_generate(args: list[str]) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=_ctrl_c_default,
     )
 
 

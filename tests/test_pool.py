@@ -76,8 +76,16 @@ def slow(cfg: dict, chunk: int, out: str, progress) -> dict:
     return {"chunk": chunk}
 
 
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raising KeyboardInterrupt, as in a terminal (a background job ignores it)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def test_a_ctrl_c_while_waiting_is_raised_between_waits_and_stops_the_workers(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, ctrl_c_raises
 ):
     """Raised inside ``wait()``, a KeyboardInterrupt can leave a future's lock held and the
     pool's manager thread blocked on it for ever (the run never ends): here SIGINT arrives
@@ -100,3 +108,24 @@ def test_a_ctrl_c_while_waiting_is_raised_between_waits_and_stops_the_workers(
     assert not multiprocessing.active_children()  # the running chunks were ended, not waited for
     assert not list(tmp_path.glob("done-*"))
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_run_that_ignores_ctrl_c_goes_on_through_one(monkeypatch):
+    """A background job (nohup, ``&``) ignores SIGINT: so does its run."""
+
+    def wait_with_ctrl_c(fs, timeout=None, return_when=None):
+        os.kill(os.getpid(), signal.SIGINT)
+        return wait(fs, timeout, return_when)
+
+    monkeypatch.setattr(cluster, "wait", wait_with_ctrl_c)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        results = []
+        try:
+            run_pool(square, {}, [0, 1, 2], "out", lambda c, _: None, results.append, 2)
+        except KeyboardInterrupt:
+            pytest.fail("the ignored Ctrl-C stopped the run")
+        assert sorted(r["value"] for r in results) == [0, 1, 4]
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
