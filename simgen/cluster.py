@@ -57,11 +57,13 @@ _queue: Any = None  # in a pool worker: the queue its scenes are reported to
 
 
 def _pool_init(queue: Any, preload: str | None = None) -> None:
-    """A pool worker's start: keep the progress queue, import the task's module. The worker
-    was spawned with SIGINT ignored and keeps ignoring it: a Ctrl-C is the parent's, which
-    stops the workers itself (:func:`_stop`)."""
+    """A pool worker's start: keep the progress queue, ignore SIGINT, import the task's
+    module. A Ctrl-C is the parent's, which stops the workers itself (:func:`_stop`); they
+    were spawned with SIGINT ignored already, so that one while they start prints nothing
+    (unless the pool was started outside the main thread)."""
     global _queue
     _queue = queue
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if preload:
         importlib.import_module(preload)
 
