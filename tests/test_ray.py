@@ -5,12 +5,15 @@ keeps its finished shards; without Ray, ``--ray`` says how to install it."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import kill_after_first_shard, leftover_tmp, popen_generate
 
 from simgen.dataset import Dataset
 from simgen.dataset.compare import compare_datasets
@@ -163,6 +166,26 @@ def test_resume_after_an_interrupted_ray_run_keeps_finished_shards(local_ray, wo
     generate(config(), out, ray="auto", progress=False, resume=True)
     assert_identical(workers2, out)
     assert {c: (out / "tracks" / f"part-{c:05d}.parquet").stat().st_ino for c in kept} == kept
+
+
+@needs_ray
+@pytest.mark.slow
+def test_ctrl_c_stops_a_ray_run_and_resume_finishes_the_same(tmp_path):
+    """A Ctrl-C in the terminal of ``--ray auto`` (a local Ray the run started): exit 130
+    with one sentence, the running tasks ended and their files gone, and ``--resume``
+    gives the uninterrupted dataset."""
+    flags = [*FLAGS[:1], "12", *FLAGS[2:]]  # 6 chunks, so most are still to run
+    out, ref = tmp_path / "ds", tmp_path / "ref"
+    proc = popen_generate([*flags, "--ray", "auto", "--quiet", "--out", out])
+    assert kill_after_first_shard(proc, out, 180, signal.SIGINT), "the run ended first"
+    assert proc.returncode == 130, proc.stderr_text
+    assert proc.stderr_text.strip() == "interrupted: completed shards are kept; rerun with --resume"
+    assert not json.loads((out / "manifest.json").read_text())["complete"]
+    assert not leftover_tmp(out)
+    cfg = config_from_args(parse_args(flags))
+    generate(cfg, out, workers=2, progress=False, resume=True)
+    generate(cfg, ref, workers=2, progress=False)
+    assert_identical(ref, out)
 
 
 def test_ray_missing_says_how_to_install_it(capsys, monkeypatch, tmp_path):
