@@ -33,13 +33,14 @@ from model.errors import DataError
 from model.evaluation import evaluate
 from model.metrics import UNITS
 from model.train import pick_device
-from simgen.errors import cli_errors
+from simgen.dataset.files import atomic_write
+from simgen.errors import ArgumentParser, cli_errors
 
 COLUMNS = ("SUM", "MSE-D", "MSE-P", "ADE", "FDE", "ATE-RMSE", "RPE-RMSE", "SUM_near", "world_m")
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m model.evaluate", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="python -m model.evaluate", description=__doc__.split("\n")[0])
     p.add_argument("--ckpt", nargs="+", required=True, help="checkpoint(s) written by model.train")
     p.add_argument("--data", required=True, help="sim:DATASET, vifi:PKL or jrdb:PKL")
     p.add_argument(
@@ -132,13 +133,18 @@ def _check_flags(args: argparse.Namespace) -> list[tuple[str, str, float]]:
     return noise_sweep.parse_flags(args.noise_modes, args.noise_types, args.noise_strengths)
 
 
-def _write(out: Path, name: str, meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps({**meta, "rows": rows}, indent=2) + "\n")
-    with open(out / f"{name}.csv", "w", newline="") as f:
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+
+
+def _write(out: Path, name: str, meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps({**meta, "rows": rows}, indent=2) + "\n"
+    atomic_write(out / f"{name}.json", lambda tmp: tmp.write_text(text))
+    atomic_write(out / f"{name}.csv", lambda tmp: _write_csv(tmp, rows))
     print(f"wrote {out / (name + '.csv')} and {out / (name + '.json')}")
 
 

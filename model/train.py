@@ -43,7 +43,7 @@ from model.errors import DataError
 from model.evaluation import evaluate
 from model.objective import losses
 from model.stream import StreamConfig, StreamWindows, dist_info, open_stream, want_stream
-from simgen.errors import cli_errors
+from simgen.errors import ArgumentParser, cli_errors
 
 # Adam's learning rate from scratch, and when fine-tuning (--init). On the sim -> real bench a
 # checkpoint pre-trained with the decoder's world prior scored 167k zero-shot; fine-tuned
@@ -52,7 +52,7 @@ LR, FINETUNE_LR = 1e-3, 1e-4
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
+    p = ArgumentParser(prog="python -m model.train", description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True, help="sim:DATASET, vifi:vifi_data.pkl or jrdb:jrdb.pkl")
     p.add_argument("--model", default=None, help=f"one of {', '.join(MODELS)} (default ost)")
     p.add_argument("--out", required=True, help="folder for checkpoints and log.csv")
@@ -272,7 +272,9 @@ def learning_rate(args: argparse.Namespace) -> float:
     return FINETUNE_LR if args.init is not None else LR
 
 
-@cli_errors
+@cli_errors(
+    interrupted="the checkpoints of the finished epochs are kept; rerun with --resume to go on"
+)
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     seed_everything(args.seed)

@@ -19,7 +19,6 @@ Policies take the structured observation (``flat_obs`` off) of the env they were
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -30,6 +29,7 @@ import numpy as np
 
 from ost_env.config import ConfigError, EnvConfig
 from ost_env.spaces import to_keyframes
+from simgen.errors import ArgumentParser, cli_errors
 
 CV_FRAMES = 10  # observed frames the constant-velocity fit uses
 MIN_SMOOTH_AGENTS = 3  # in-sight agents with pairs for KalmanFitted's DLT on smoothed tracks
@@ -326,8 +326,9 @@ def evaluate(env: gym.Env, policy: Any, n_windows: int, seed: int = 0) -> dict[s
     return {k: float(np.mean(v)) for k, v in parts.items()}
 
 
+@cli_errors
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m ost_env.policies",
         description="Mean reward of the reference policies over the same windows.",
     )
@@ -340,9 +341,17 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     import ost_env  # noqa: F401  (registers the ids)
 
-    config = {**json.loads(a.config), "expose_camera": True}
+    try:
+        options = json.loads(a.config)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            f'--config is not JSON ({exc.msg}); e.g. \'{{"dataset": "data/sim"}}\''
+        ) from None
+    if not isinstance(options, dict):
+        raise ConfigError("--config must be a JSON object of env options, e.g. '{}'")
+    config = {**options, "expose_camera": True}
     env = gym.make(a.id, config=config)
-    print(f"{a.id} {json.dumps(json.loads(a.config))}, {a.windows} windows, seed {a.seed}")
+    print(f"{a.id} {json.dumps(options)}, {a.windows} windows, seed {a.seed}")
     print(
         f"{'policy':8} {'reward':>10} {'MSE-D px2':>12} {'MSE-P px2':>12} {'ADE px':>8} {'FDE px':>8}"
     )

@@ -2,17 +2,20 @@
 
 Every problem a user can cause (a bad flag, an impossible config, a missing or corrupt
 file, a simulator that does not start) is raised as :class:`SimgenError` with one sentence
-that names the problem and the fix. Command-line tools print it on one line and exit 2.
+that names the problem and the fix. Command-line tools print it on one line and exit 2;
+a Ctrl-C prints one line saying what was kept and exits 130.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 from functools import wraps
-from typing import TypeVar
+from typing import Any, TypeVar
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 F = TypeVar("F", bound=Callable[..., int | None])
 
@@ -21,18 +24,31 @@ class SimgenError(Exception):
     """A problem the user can fix; the message says what and how."""
 
 
-def cli_errors(main: F) -> F:
-    """Wrap a CLI ``main``: a :class:`SimgenError` becomes ``error: ...`` and exit code 2."""
+class ArgumentParser(argparse.ArgumentParser):
+    """The CLIs' argument parser: a bad or missing flag is a :class:`SimgenError` (one line
+    through :func:`cli_errors`, exit 2) that points to ``--help``, not a usage dump."""
 
-    @wraps(main)
-    def wrapper(*args, **kwargs):
-        try:
-            return main(*args, **kwargs)
-        except SimgenError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            return EXIT_USAGE
-        except KeyboardInterrupt:
-            print("interrupted: completed shards are kept; rerun with --resume", file=sys.stderr)
-            return 130
+    def error(self, message: str) -> Any:
+        raise SimgenError(f"{message}; see `{self.prog} --help`")
 
-    return wrapper  # type: ignore[return-value]
+
+def cli_errors(main: F | None = None, *, interrupted: str = "nothing was written") -> Any:
+    """Wrap a CLI ``main``: a :class:`SimgenError` becomes ``error: ...`` and exit code 2, a
+    Ctrl-C ``interrupted: <interrupted>`` and exit code 130. Use it bare (``@cli_errors``)
+    or with the tool's own Ctrl-C sentence (``@cli_errors(interrupted="...")``)."""
+
+    def wrap(main: F) -> F:
+        @wraps(main)
+        def wrapper(*args, **kwargs):
+            try:
+                return main(*args, **kwargs)
+            except SimgenError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return EXIT_USAGE
+            except KeyboardInterrupt:
+                print(f"interrupted: {interrupted}", file=sys.stderr)
+                return EXIT_INTERRUPTED
+
+        return wrapper  # type: ignore[return-value]
+
+    return wrap if main is None else wrap(main)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from simgen.dataset import Dataset
 from simgen.dataset.export import FORMATS, export
-from simgen.errors import SimgenError, cli_errors
+from simgen.errors import ArgumentParser, SimgenError, cli_errors
 from simgen.index import add_window_args
 from simgen.panorama import panorama_view
 from simgen.scene import Scene
@@ -25,7 +25,7 @@ from simgen.windows import WindowConfig
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m simgen.export",
         description="Write a dataset's windows in the Vi-Fi (ost-pkl) or JRDB (jrdb-pkl) "
         "pickle layout that the public OST code reads.",

@@ -34,7 +34,7 @@ from simgen.cluster import (
 from simgen.config import SCENARIO_PRESETS, GeneratorConfig, apply_preset, replace
 from simgen.dataset.manifest import update_manifest
 from simgen.dataset.resume import clean_partial, prepare_out, verified_chunks
-from simgen.errors import SimgenError, cli_errors
+from simgen.errors import ArgumentParser, SimgenError, cli_errors
 from simgen.noise.spec import parse_noise_spec
 from simgen.produce import make_map, map_dir_of, produce_chunk
 from simgen.report import summary, totals
@@ -42,15 +42,8 @@ from simgen.report import summary, totals
 __all__ = ["generate", "main", "make_map", "map_dir_of", "parse_chunks", "produce_chunk"]
 
 
-class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one-line :class:`SimgenError`s (exit 2), not a usage dump."""
-
-    def error(self, message: str):
-        raise SimgenError(f"{message}; see `{self.prog} --help`")
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = _Parser(
+    p = ArgumentParser(
         prog="python -m simgen.generate",
         description="Simulate pedestrian and vehicle scenes with exact ground truth and write a dataset.",
     )
@@ -381,7 +374,7 @@ def generate(
     return manifest
 
 
-@cli_errors
+@cli_errors(interrupted="completed shards are kept; rerun with --resume")
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     cfg = config_from_args(args)

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from simgen.dataset import Dataset
-from simgen.errors import SimgenError, cli_errors
+from simgen.errors import ArgumentParser, SimgenError, cli_errors
 from simgen.window_index import SplitConfig, WindowIndex
 from simgen.windows import PROTOCOLS, WindowConfig
 
@@ -32,7 +32,7 @@ def add_window_args(p: argparse.ArgumentParser) -> None:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m simgen.index",
         description="Build a dataset's window index (every usable window, split by scene) "
         "with several processes, before training or replaying.",
@@ -53,18 +53,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-@cli_errors
+@cli_errors(interrupted="the shards indexed so far are kept; rerun to finish")
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     if a.workers is not None and a.workers < 1:
         raise SimgenError(f"--workers must be at least 1, got {a.workers}")
     cfg = WindowConfig(t_obs=a.t_obs, t_pred=a.t_pred, stride=a.stride).validate()
     ds = Dataset(a.dataset)
-    try:
-        build_each(a, cfg, ds)
-    except KeyboardInterrupt:
-        print("interrupted: the shards indexed so far are kept; rerun to finish", file=sys.stderr)
-        return 130
+    build_each(a, cfg, ds)
     return 0
 
 

@@ -12,13 +12,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from simgen.errors import SimgenError, cli_errors
+from simgen.errors import ArgumentParser, SimgenError, cli_errors
 from simgen.render.noise_figure import plot_noise_types
 from simgen.render.preview import check_png_path, preview
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m simgen.preview",
         description="Draw one scene of a dataset (bird's-eye view and camera image) as a PNG.",
     )

@@ -18,11 +18,11 @@ import time
 from pathlib import Path
 
 from simgen.dataset.renoise import renoise
-from simgen.errors import cli_errors
+from simgen.errors import ArgumentParser, cli_errors
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m simgen.renoise",
         description="Draw new positioning/IMU noise on an existing dataset (no re-simulation).",
     )
@@ -46,7 +46,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-@cli_errors
+@cli_errors(interrupted="the dataset in --out is incomplete; rerun with --overwrite")
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     t0 = time.perf_counter()

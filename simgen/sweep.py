@@ -13,9 +13,12 @@ import sys
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
+from simgen.cluster import run_pool
 from simgen.dataset.files import write_json_atomic
 from simgen.dataset.renoise import renoise
-from simgen.errors import SimgenError, cli_errors
+from simgen.errors import ArgumentParser, SimgenError, cli_errors
 from simgen.noise.settings import (
     CROSS_MIXED,
     DEFAULT_STRENGTHS,
@@ -29,7 +32,7 @@ from simgen.noise.settings import (
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = ArgumentParser(
         prog="python -m simgen.sweep",
         description="Renoise a dataset once per robustness-sweep setting (mode x type x strength).",
     )
@@ -68,6 +71,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _no_tick(chunk: int, made: int | None) -> None:
+    """Nothing: a setting reports no progress until it is done."""
+
+
+def _pool_task(cfg_dict: dict, k: int, out: str, progress: object) -> dict:
+    """Setting ``k`` of ``cfg_dict["jobs"]`` in a pool worker (:func:`simgen.cluster.run_pool`)."""
+    _run_one(*cfg_dict["jobs"][k])
+    return {"chunk": k}
+
+
 def _run_one(
     dataset: str, target: str, setting: SweepSetting, seed: int | None, overwrite: bool
 ) -> str:
@@ -75,7 +88,10 @@ def _run_one(
     return target
 
 
-@cli_errors
+@cli_errors(
+    interrupted="finished settings are complete datasets, the others are not; "
+    "rerun with --overwrite"
+)
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     strengths = tuple(parse_number(s, "strength") for s in a.strengths.split(",") if s.strip())
@@ -95,16 +111,15 @@ def main(argv: list[str] | None = None) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     jobs = [(str(a.dataset), str(a.out / s.label), s, a.seed, a.overwrite) for s in settings]
-    if a.workers == 1:
-        for job in jobs:
-            _run_one(*job)
-    else:
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
-
-        with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
-            for fut in [pool.submit(_run_one, *job) for job in jobs]:
-                fut.result()
+    # disable=None: a bar on a terminal only
+    with tqdm(total=len(jobs), unit="setting", desc="sweep", disable=None) as bar:
+        if a.workers == 1:
+            for job in jobs:
+                _run_one(*job)
+                bar.update()
+        else:  # the generator's pool: a Ctrl-C ends the running settings and stops at once
+            todo, done = range(len(jobs)), lambda record: bar.update()  # noqa: E731
+            run_pool(_pool_task, {"jobs": jobs}, todo, str(a.out), _no_tick, done, a.workers)
     index = [{**s.record(), "label": s.label, "path": s.label} for s in settings]
     write_json_atomic(a.out / "sweep.json", {"source": str(a.dataset), "settings": index})
     print(f"{len(settings)} settings in {a.out} ({time.perf_counter() - t0:.1f} s)")

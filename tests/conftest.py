@@ -107,12 +107,12 @@ def _ctrl_c_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def popen_generate(args: list[str]) -> subprocess.Popen:
-    """Start ``python -m simgen.generate ARGS`` in its own session (kill it with os.killpg),
+def popen_generate(args: list[str], module: str = "simgen.generate") -> subprocess.Popen:
+    """Start ``python -m MODULE ARGS`` in its own session (kill it with os.killpg),
     taking Ctrl-C (SIGINT) as from a terminal even when the tests run as a background job,
     which ignores it (and so would the child)."""
     return subprocess.Popen(
-        [sys.executable, "-m", "simgen.generate", *map(str, args)],
+        [sys.executable, "-m", module, *map(str, args)],
         cwd=ROOT,
         env=_env(),
         stdout=subprocess.PIPE,

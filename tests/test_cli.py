@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import re
 import shutil
@@ -22,7 +23,7 @@ from conftest import (
 )
 
 from simgen.dataset import Dataset
-from simgen.errors import SimgenError
+from simgen.errors import SimgenError, cli_errors
 from simgen.generate import main
 
 # Flags for the kill/resume runs: 8 one-scene chunks, so a run can be stopped between shards.
@@ -289,6 +290,35 @@ def test_bad_flag(capsys, tmp_path, argv, message):
     line = fails(capsys, ["--n", "1", "--quiet", "--out", out, *argv])
     assert re.search(message, line), line
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["simgen.generate", "simgen.index", "simgen.renoise", "simgen.sweep", "simgen.export",
+     "simgen.preview", "model.train", "model.evaluate", "ost_env.policies"],
+)  # fmt: skip
+def test_every_cli_says_a_bad_flag_in_one_sentence_that_points_to_help(capsys, module):
+    assert importlib.import_module(module).main(["--bogus"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: "), err  # no usage dump
+    assert err.endswith(f"; see `python -m {module} --help`\n"), err
+
+
+def test_a_ctrl_c_is_one_line_saying_what_was_kept(capsys):
+    @cli_errors(interrupted="the checkpoints of the finished epochs are kept")
+    def train():
+        raise KeyboardInterrupt
+
+    @cli_errors
+    def preview():
+        raise KeyboardInterrupt
+
+    assert train() == 130
+    assert (
+        capsys.readouterr().err == "interrupted: the checkpoints of the finished epochs are kept\n"
+    )
+    assert preview() == 130
+    assert capsys.readouterr().err == "interrupted: nothing was written\n"
 
 
 def test_bad_flag_through_the_real_cli(tmp_path):

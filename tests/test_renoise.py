@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -12,9 +13,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from conftest import popen_generate
 
 from simgen import seeds
 from simgen.dataset import Dataset, sha256
+from simgen.dataset.compare import compare_datasets
 from simgen.dataset.renoise import NOISE_COLUMNS, renoise
 from simgen.noise import PRESETS, is_noise_column
 from simgen.renoise import main
@@ -235,6 +238,58 @@ def test_sweep_cli_writes_one_dataset_per_setting(source, tmp_path):
     lost = 1 - table(out / "same-dropout-0.05", "tracks")["gps_valid"].to_numpy().mean()
     base = 1 - table(source, "tracks")["gps_valid"].to_numpy().mean()
     assert lost > base
+
+
+def test_sweep_with_workers_gives_the_serial_datasets(source, tmp_path):
+    from simgen.sweep import main as sweep_main
+
+    flags = [str(source), "--modes", "same", "--types", "gaussian,spike", "--strengths", "0.01,0.1"]
+    assert sweep_main([*flags, "--out", str(tmp_path / "w1")]) == 0
+    assert sweep_main([*flags, "--out", str(tmp_path / "w2"), "--workers", "2"]) == 0
+    labels = ["same-gaussian-0.01", "same-gaussian-0.1", "same-spike-0.01", "same-spike-0.1"]
+    assert sorted(p.name for p in (tmp_path / "w2").iterdir() if p.is_dir()) == sorted(labels)
+    for label in labels:
+        same, lines = compare_datasets(tmp_path / "w1" / label, tmp_path / "w2" / label)
+        assert same, "\n".join(lines)
+
+
+def _settings(out: Path) -> dict[str, bool]:
+    """Each setting folder a sweep has begun in ``out``: whether its dataset is complete."""
+    state = {}
+    for folder in out.iterdir() if out.is_dir() else ():
+        if not folder.is_dir():  # sweep.json
+            continue
+        try:
+            state[folder.name] = json.loads((folder / "manifest.json").read_text())["complete"]
+        except (FileNotFoundError, json.JSONDecodeError):
+            state[folder.name] = False
+    return state
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_with_workers_and_overwrite_finishes_it(source, tmp_path):
+    out = tmp_path / "sweep"
+    flags = [source, "--out", out, "--workers", "2"]  # the 25 default settings
+    proc = popen_generate(flags, module="simgen.sweep")
+    deadline = time.monotonic() + 120
+    while (
+        proc.poll() is None and time.monotonic() < deadline and True not in _settings(out).values()
+    ):
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]  # it hung here: the pool ran on through the rest
+    assert proc.returncode == 130, err
+    assert err.strip() == (
+        "interrupted: finished settings are complete datasets, the others are not; "
+        "rerun with --overwrite"
+    )
+    begun = _settings(out)
+    assert True in begun.values() and len(begun) < 25  # the settings not begun never start
+    assert not (out / "sweep.json").exists()
+    proc = popen_generate([*flags, "--overwrite"], module="simgen.sweep")
+    assert proc.wait(timeout=300) == 0, proc.communicate()[1]
+    assert list(_settings(out).values()) == [True] * 25
+    assert len(json.loads((out / "sweep.json").read_text())["settings"]) == 25
 
 
 @pytest.mark.parametrize(

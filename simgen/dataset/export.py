@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from simgen.dataset.files import atomic_write
 from simgen.errors import SimgenError
 from simgen.noise.imu import IMU_COLUMNS, OST_ORDER
 
@@ -187,8 +188,10 @@ def export(
         blob = ([a["ltwh"] for _, a in rows], [a["centre"] for _, a in rows])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with open(tmp, "wb") as f:
-        pickle.dump(blob, f, protocol=pickle.HIGHEST_PROTOCOL)
-    os.replace(tmp, out)
+    atomic_write(out, lambda tmp: _dump(blob, tmp))
     return len(rows)
+
+
+def _dump(blob: Any, path: Path) -> None:
+    with open(path, "wb") as f:
+        pickle.dump(blob, f, protocol=pickle.HIGHEST_PROTOCOL)

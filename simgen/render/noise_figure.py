@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen.dataset.files import atomic_write
 from simgen.dataset.reader import Dataset
 from simgen.errors import SimgenError
 from simgen.maps import load_buildings
@@ -156,6 +157,6 @@ def plot_noise_types(out: str | Path, seed: int = 0, dataset: str | Path | None 
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    atomic_write(out, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     plt.close(fig)
     return out
