@@ -4,6 +4,7 @@ The settings (mode x type x strength, as in the OST paper) and what each strengt
 in :mod:`simgen.noise.settings`. Example::
 
     python -m simgen.sweep data/sim --out data/sweep --workers 2
+    python -m simgen.sweep data/sim --out data/sweep --workers 2 --resume   # after a Ctrl-C
 """
 
 from __future__ import annotations
@@ -65,6 +66,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the settings already finished in --out (after a Ctrl-C) and make the rest",
+    )
+    p.add_argument(
         "--workers", type=int, default=1, help="settings renoised in parallel (default 1)"
     )
     p.add_argument("--list", action="store_true", help="print the settings and exit")
@@ -82,16 +88,18 @@ def _pool_task(cfg_dict: dict, k: int, out: str, progress: object) -> dict:
 
 
 def _run_one(
-    dataset: str, target: str, setting: SweepSetting, seed: int | None, overwrite: bool
+    dataset: str,
+    target: str,
+    setting: SweepSetting,
+    seed: int | None,
+    overwrite: bool,
+    resume: bool = False,
 ) -> str:
-    renoise(dataset, target, noise=setting, seed=seed, overwrite=overwrite)
+    renoise(dataset, target, noise=setting, seed=seed, overwrite=overwrite, resume=resume)
     return target
 
 
-@cli_errors(
-    interrupted="finished settings are complete datasets, the others are not; "
-    "rerun with --overwrite"
-)
+@cli_errors(interrupted="the finished settings are kept; rerun with --resume to make the rest")
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     strengths = tuple(parse_number(s, "strength") for s in a.strengths.split(",") if s.strip())
@@ -108,9 +116,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.workers < 1:
         raise SimgenError(f"--workers must be at least 1, got {a.workers}")
+    if a.resume and a.overwrite:
+        raise SimgenError("--resume and --overwrite contradict each other; pass one of them")
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    jobs = [(str(a.dataset), str(a.out / s.label), s, a.seed, a.overwrite) for s in settings]
+    jobs = [
+        (str(a.dataset), str(a.out / s.label), s, a.seed, a.overwrite, a.resume) for s in settings
+    ]
     # disable=None: a bar on a terminal only
     with tqdm(total=len(jobs), unit="setting", desc="sweep", disable=None) as bar:
         if a.workers == 1:

@@ -267,7 +267,7 @@ def _settings(out: Path) -> dict[str, bool]:
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_a_sweep_with_workers_and_overwrite_finishes_it(source, tmp_path):
+def test_ctrl_c_stops_a_sweep_with_workers_and_resume_finishes_it(source, tmp_path):
     out = tmp_path / "sweep"
     flags = [source, "--out", out, "--workers", "2"]  # the 25 default settings
     proc = popen_generate(flags, module="simgen.sweep")
@@ -280,16 +280,38 @@ def test_ctrl_c_stops_a_sweep_with_workers_and_overwrite_finishes_it(source, tmp
     err = proc.communicate(timeout=60)[1]  # it hung here: the pool ran on through the rest
     assert proc.returncode == 130, err
     assert err.strip() == (
-        "interrupted: finished settings are complete datasets, the others are not; "
-        "rerun with --overwrite"
+        "interrupted: the finished settings are kept; rerun with --resume to make the rest"
     )
     begun = _settings(out)
     assert True in begun.values() and len(begun) < 25  # the settings not begun never start
     assert not (out / "sweep.json").exists()
-    proc = popen_generate([*flags, "--overwrite"], module="simgen.sweep")
+    kept = {k: (out / k / "manifest.json").stat().st_ino for k, done in begun.items() if done}
+    proc = popen_generate([*flags, "--resume"], module="simgen.sweep")
     assert proc.wait(timeout=300) == 0, proc.communicate()[1]
     assert list(_settings(out).values()) == [True] * 25
     assert len(json.loads((out / "sweep.json").read_text())["settings"]) == 25
+    assert {k: (out / k / "manifest.json").stat().st_ino for k in kept} == kept  # not redone
+
+
+def test_sweep_resume_remakes_a_damaged_setting_and_refuses_other_noise(source, tmp_path, capsys):
+    from simgen.sweep import main as sweep_main
+
+    out = tmp_path / "sweep"
+    flags = [str(source), "--out", str(out), "--modes", "same", "--types", "gaussian"]
+    flags += ["--strengths", "0.01,0.1"]
+    assert sweep_main(flags) == 0
+    good, bad = out / "same-gaussian-0.01", out / "same-gaussian-0.1"
+    tracks = sorted((bad / "tracks").glob("*.parquet"))[0]
+    expected = tracks.read_bytes()
+    tracks.write_bytes(expected[: len(expected) // 2])  # a damaged shard
+    inode = (good / "manifest.json").stat().st_ino
+    assert sweep_main([*flags, "--resume"]) == 0
+    assert tracks.read_bytes() == expected  # made again, the same
+    assert (good / "manifest.json").stat().st_ino == inode  # kept
+    capsys.readouterr()
+    assert sweep_main([*flags, "--resume", "--seed", "9"]) == 2
+    err = capsys.readouterr().err
+    assert "renoised from another source or with other noise or seed; pass --overwrite" in err
 
 
 @pytest.mark.parametrize(

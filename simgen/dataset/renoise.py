@@ -73,6 +73,38 @@ def resolve_noise(noise: Any, base: NoiseConfig) -> NoiseConfig:
     )
 
 
+def finished_renoise(
+    src: Path, out: Path, cfg: NoiseConfig, seed: int | None
+) -> dict[str, Any] | None:
+    """The manifest in ``out`` if ``out`` holds the renoise of ``src`` with noise ``cfg`` and
+    ``seed``, complete, with every file matching its checksum; None if it holds no finished
+    dataset (nothing, an interrupted renoise, a damaged file). A finished dataset made from
+    another source or with other noise is refused: replacing it needs ``overwrite``."""
+    try:
+        manifest = json.loads((out / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not manifest.get("complete"):
+        return None
+    made = manifest.get("renoise") or {}
+    wanted = json.loads(json.dumps(cfg.resolved()))  # as the manifest stores it
+    if (made.get("source"), made.get("seed"), manifest["config"].get("noise")) != (
+        str(src),
+        seed,
+        wanted,
+    ):
+        raise SimgenError(
+            f"{out} holds a dataset renoised from another source or with other noise or seed; "
+            "pass --overwrite to replace it"
+        )
+    for rec in manifest["shards"]:
+        for f in rec["files"].values():
+            path = out / f["path"]
+            if not path.is_file() or sha256(path) != f["sha256"]:
+                return None
+    return manifest
+
+
 def _prepare_out(src: Path, out: Path, overwrite: bool) -> None:
     if out.resolve() == src.resolve() or src.resolve() in out.resolve().parents:
         raise SimgenError(f"--out {out} must be a new folder outside the source dataset {src}")
@@ -236,8 +268,12 @@ def renoise(
     noise: Any = None,
     seed: int | None = None,
     overwrite: bool = False,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Write ``out``: the dataset ``dataset`` with its noise redrawn; returns the new manifest.
+
+    With ``resume``, an ``out`` that already holds this renoise, complete and intact, is
+    kept as it is (:func:`finished_renoise`); an unfinished one is made again.
 
     Args:
         noise: None (the dataset's own config), a ``--noise`` spec string, a sweep setting
@@ -253,6 +289,11 @@ def renoise(
     if noise is None and seed is None:
         raise SimgenError("nothing to redraw: pass --noise SPEC, --seed S or both")
     cfg = resolve_noise(noise, NoiseConfig.from_resolved(manifest["config"]["noise"]))
+    if resume:
+        done = finished_renoise(src, out, cfg, seed)
+        if done is not None:
+            return done
+        overwrite = True  # what is there is unfinished: made again
     _prepare_out(src, out, overwrite)
     _link_tree(ds.map_dir, out / ds.manifest["map_dir"])
     maps = _Map(out / ds.manifest["map_dir"])
