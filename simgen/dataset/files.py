@@ -176,11 +176,14 @@ def shard_name(chunk: int) -> str:
     return f"part-{chunk:05d}.parquet"
 
 
+SIM_DIR = ".tmp-sumo-"  # what every simulation folder's name starts with
+
+
 def sim_dir_prefix(chunk: int) -> str:
     """The name prefix of chunk ``chunk``'s simulation folder in the dataset (SUMO's trips
     and log; removed when the simulation ends, and by ``clean_partial`` if its worker was
     killed)."""
-    return f".tmp-sumo-{chunk:05d}-"
+    return f"{SIM_DIR}{chunk:05d}-"
 
 
 def sim_dir_chunk(name: str) -> int | None:
@@ -190,7 +193,7 @@ def sim_dir_chunk(name: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-_SIM_DIR = re.compile(r"^\.tmp-sumo-(\d{5,})-")
+_SIM_DIR = re.compile(rf"^{re.escape(SIM_DIR)}(\d{{5,}})-")
 
 
 _CHUNK_OF = re.compile(r"^\.?(?:part|chunk)-(\d+)\.")

@@ -17,7 +17,14 @@ from typing import Any
 
 from simgen import __version__
 from simgen.config import GeneratorConfig
-from simgen.dataset.files import chunk_of, sha256, shard_name, sim_dir_chunk, write_json_atomic
+from simgen.dataset.files import (
+    SIM_DIR,
+    chunk_of,
+    sha256,
+    shard_name,
+    sim_dir_chunk,
+    write_json_atomic,
+)
 from simgen.dataset.manifest import (
     FORMAT,
     FORMAT_VERSION,
@@ -186,7 +193,7 @@ def clean_partial(out: Path, keep: set[int], span: range, everything: bool = Tru
                 gone = f.name not in names
             if gone:
                 f.unlink()
-    for f in out.glob(".tmp-sumo-*") if out.is_dir() else ():
+    for f in out.glob(f"{SIM_DIR}*") if out.is_dir() else ():
         chunk = sim_dir_chunk(f.name)
         if chunk is not None and chunk in span:  # no simulation of this call's is running
             shutil.rmtree(f, ignore_errors=True)
